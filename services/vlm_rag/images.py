@@ -1,0 +1,80 @@
+"""Image bytes to RGB arrays, refusing what is not a whole PNG or JPEG of a sane size.
+
+    frame = decode_image(data, "image/png", max_pixels=16_777_216)   # (H, W, 3) uint8
+
+Every failure is an :class:`ImageError` with an HTTP status and a short code: 400 for bytes that
+are not an image of the declared kind, or a truncated one; 413 for an image with more pixels than
+allowed (checked from the header, before any pixel is decoded: a decompression bomb never
+expands); 415 for a type other than PNG or JPEG.
+"""
+
+from __future__ import annotations
+
+import io
+import warnings
+
+import numpy as np
+from numpy.typing import NDArray
+from PIL import Image, UnidentifiedImageError
+
+SUPPORTED = {"image/png": "PNG", "image/jpeg": "JPEG", "image/jpg": "JPEG"}
+_MAGIC = {"PNG": b"\x89PNG\r\n\x1a\n", "JPEG": b"\xff\xd8\xff"}
+
+
+class ImageError(ValueError):
+    def __init__(self, status: int, code: str, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+        self.code = code
+
+
+def media_type(content_type: str | None) -> str:
+    """The bare media type of a Content-Type header, lower case ("" if none)."""
+    return (content_type or "").split(";")[0].strip().lower()
+
+
+def decode_image(
+    data: bytes, content_type: str | None, max_pixels: int, name: str = "image"
+) -> NDArray[np.uint8]:
+    """The RGB pixels (H, W, 3) uint8 of a PNG or JPEG; :class:`ImageError` otherwise.
+
+    ``content_type`` may be None or ``application/octet-stream`` (a multipart part sent without
+    a type): the format is then told from the magic bytes.
+    """
+    kind = media_type(content_type)
+    if not data:
+        raise ImageError(400, "empty_image", f"{name}: the image is empty")
+    fmt = SUPPORTED.get(kind)
+    if fmt is None:
+        if kind not in ("", "application/octet-stream"):
+            raise ImageError(
+                415, "unsupported_media_type", f"{name}: {kind!r} is not image/png or image/jpeg"
+            )
+        fmt = next((f for f, magic in _MAGIC.items() if data.startswith(magic)), None)
+        if fmt is None:
+            raise ImageError(400, "not_an_image", f"{name}: the bytes are not a PNG or a JPEG")
+    if not data.startswith(_MAGIC[fmt]):
+        raise ImageError(400, "not_an_image", f"{name}: the bytes are not a {fmt} image")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            img = Image.open(io.BytesIO(data), formats=[fmt])
+            w, h = img.size
+            if w * h > max_pixels:
+                raise ImageError(
+                    413,
+                    "too_many_pixels",
+                    f"{name}: {w}x{h} is {w * h} pixels, over the limit of {max_pixels}",
+                )
+            img.load()
+    except ImageError:
+        raise
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
+        raise ImageError(413, "too_many_pixels", f"{name}: {exc}") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+        raise ImageError(
+            400, "bad_image", f"{name}: cannot decode the {fmt} image ({exc})"
+        ) from None
+    if img.mode != "RGB":
+        img = img.convert("RGB")
+    return np.asarray(img, dtype=np.uint8)
