@@ -3,7 +3,7 @@
 
 PY      := .venv/bin/python
 STAMP   := .venv/.installed
-EXTRAS  := sim,agents,dev
+EXTRAS  := sim,agents,perception,dev
 RUN_DIR := runs
 
 .PHONY: run test lint bench clean

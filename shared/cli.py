@@ -462,6 +462,49 @@ def camera(
     _serve("camera", cfg, keys, stop, lambda bus: CameraNode(bus, keys, node_cfg))
 
 
+@app.command("perception-bridge")
+def perception_bridge(
+    url: Annotated[
+        str,
+        typer.Option(
+            "--url", envvar="SWARMVLM_PERCEPTION_URL", help="The perception service's base URL."
+        ),
+    ] = "http://127.0.0.1:8080",
+    period_s: Annotated[
+        float,
+        typer.Option(
+            "--period-s", help="One request per this many seconds (sim time in lockstep)."
+        ),
+    ] = 1.0,
+    min_gap_s: Annotated[
+        float,
+        typer.Option("--min-gap-s", help="The two frames of a request are this far apart [s]."),
+    ] = 0.5,
+    timeout_s: Annotated[
+        float, typer.Option("--timeout-s", help="One request may take this long [s].")
+    ] = 5.0,
+    timing: TimingOpt = "lockstep",
+    mode: ModeOpt = None,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    zenoh_config: ZenohConfigOpt = None,
+    fleet: FleetOpt = "default",
+) -> None:
+    """Send camera frames from the bus to the perception service; publish its answers."""
+    if period_s <= 0 or min_gap_s < 0 or timeout_s <= 0:
+        _fail("--period-s and --timeout-s must be positive, --min-gap-s not negative")
+    stop = _process("bridge")
+    t = _timing(timing)
+    cfg, keys = _bus(mode, connect, listen, zenoh_config, fleet)
+    from services.vlm_rag.bridge import BridgeConfig, PerceptionBridge
+
+    node_cfg = BridgeConfig(
+        url=url, timing=t, period_s=period_s, min_gap_s=min_gap_s, timeout_s=timeout_s
+    )
+    logger.info("perception bridge: %s", node_cfg)
+    _serve("bridge", cfg, keys, stop, lambda bus: PerceptionBridge(bus, keys, node_cfg))
+
+
 @app.command()
 def up(
     scenario: ScenarioOpt = "case4",
@@ -474,11 +517,23 @@ def up(
     ] = None,
     camera_hz: Annotated[
         int,
-        typer.Option("--camera-hz", help="Camera frames per second of sim time (0: no camera)."),
+        typer.Option(
+            "--camera-hz",
+            help="Camera frames per second of sim time (0: no camera; perception needs one, "
+            "and gets 1 Hz unless told otherwise).",
+        ),
     ] = 0,
+    perception: Annotated[
+        str,
+        typer.Option(
+            "--perception",
+            help="on: start the perception service (detector backend) and its bridge; off: none.",
+        ),
+    ] = "on",
     fleet: FleetOpt = "default",
 ) -> None:
-    """Start router, world and agents as separate processes on loopback; run; stop all."""
+    """Start router, world, camera, perception and agents as separate processes on loopback;
+    run; stop all."""
     import threading
 
     from shared.runtime import install_signal_handlers, setup_logging
@@ -494,6 +549,10 @@ def up(
             resolve_params(params)
         except ValueError as exc:
             _fail(f"--params: {exc}")
+    if perception not in ("on", "off"):
+        _fail(f"--perception: expected on or off, got {perception!r}")
+    if camera_hz < 0:
+        _fail("--camera-hz: must not be negative")
     stop = threading.Event()
     install_signal_handlers(stop)
     spec = StackSpec(
@@ -502,7 +561,8 @@ def up(
         params=params,
         timing=timing,
         record=record,
-        camera_hz=camera_hz,
+        camera_hz=camera_hz or (1 if perception == "on" else 0),
+        perception=perception == "on",
         fleet=fleet,
     )
     summary = run_stack(spec, stop)
@@ -594,6 +654,56 @@ def _publish_once(
     except BusError as exc:
         _fail(str(exc))
     typer.echo(f"sent {msg.model_dump_json(exclude={'schema_version'})}")
+
+
+@app.command()
+def serve(
+    backend: Annotated[
+        str | None,
+        typer.Option("--backend", help="detector (CPU default), vlm or openai."),
+    ] = None,
+    host: Annotated[str | None, typer.Option("--host", help="Address to listen on.")] = None,
+    port: Annotated[int | None, typer.Option("--port", help="TCP port (0: any free).")] = None,
+    backend_options: Annotated[
+        str | None,
+        typer.Option(
+            "--backend-options",
+            help='The backend options as JSON, e.g. \'{"model": "/models/Molmo2-8B"}\'.',
+        ),
+    ] = None,
+) -> None:
+    """Run the perception service (FastAPI under uvicorn); settings from SWARMVLM_PERCEPTION_*."""
+    from pydantic import ValidationError
+
+    from shared.runtime import die_with_parent, setup_logging
+
+    setup_logging("perception")
+    die_with_parent()
+    from services.vlm_rag.server import serve as run_server
+    from services.vlm_rag.settings import Settings
+
+    overrides: dict[str, Any] = {}
+    if backend is not None:
+        overrides["backend"] = backend
+    if host is not None:
+        overrides["host"] = host
+    if port is not None:
+        overrides["port"] = port
+    if backend_options is not None:
+        try:
+            overrides["backend_options"] = json.loads(backend_options)
+        except json.JSONDecodeError as exc:
+            _fail(f"--backend-options: not JSON ({exc})")
+    try:
+        settings = Settings(**overrides)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        _fail(f"perception settings: {'.'.join(str(x) for x in first['loc'])}: {first['msg']}")
+    from services.vlm_rag.backends.base import backend_names
+
+    if settings.backend not in backend_names():
+        _fail(f"--backend: {settings.backend!r} is not one of {', '.join(backend_names())}")
+    run_server(settings)
 
 
 def main() -> None:

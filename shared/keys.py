@@ -12,6 +12,7 @@ Layout, all under ``swarmvlm/<fleet>/`` so two fleets never hear each other:
     robot/<robot_id>/{pose,cmd,scan}
     world/{clock,tall_map,scenario,outcome}
     camera/{frame,ack}
+    perception/ack
     params/{active,operator,perception}
     mission
     alive/<role>/<ident>          (liveliness tokens)
@@ -133,8 +134,13 @@ class Keys:
 
     @property
     def camera_ack(self) -> str:
-        """``Ack`` of the camera (and the perception bridge) to a lockstep tick."""
+        """``Ack`` of the camera to a lockstep tick."""
         return f"{self.prefix}/camera/ack"
+
+    @property
+    def perception_ack(self) -> str:
+        """``Ack`` of the perception bridge to a lockstep tick that carried a frame."""
+        return f"{self.prefix}/perception/ack"
 
     # --- parameters ----------------------------------------------------------------------
 

@@ -18,6 +18,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -43,6 +44,10 @@ class StackSpec:
     timing: str = "lockstep"
     record: Path | None = None
     camera_hz: int = 0
+    # start the perception service (detector backend) and the bridge; needs camera_hz > 0
+    perception: bool = False
+    # the service's port (0: a free one)
+    perception_port: int = 0
     fleet: str = "default"
     endpoint: str = ""
     extra_env: dict[str, str] = field(default_factory=dict)
@@ -59,8 +64,13 @@ class Stack:
         self.spec = spec
         if not spec.endpoint:
             spec.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        if spec.perception and not spec.camera_hz:
+            raise ValueError("perception needs camera frames: set camera_hz")
+        if spec.perception and not spec.perception_port:
+            spec.perception_port = free_port()
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self._logs: dict[str, Any] = {}
+        self._state_dir = tempfile.TemporaryDirectory(prefix="swarmvlm-up-")
 
     def log_file(self, role: str) -> Any:
         """Where a child's log lines go: the spec's log folder, else our stderr."""
@@ -90,6 +100,8 @@ class Stack:
             argv = self.argv(role)
         env = {
             **os.environ,
+            # the service keeps its case database in this run's own folder
+            "SWARMVLM_PERCEPTION_CASES_PATH": str(Path(self._state_dir.name) / "cases.json"),
             **spec.extra_env,
             "PYTHONUNBUFFERED": "1",
             PARENT_ENV: str(os.getpid()),
@@ -119,7 +131,8 @@ class Stack:
             if spec.record is not None:
                 args += ["--record", str(spec.record)]
             if spec.camera_hz:
-                args += ["--wait-for", "drone,robot,camera"]
+                wait = "drone,robot,camera" + (",perception" if spec.perception else "")
+                args += ["--wait-for", wait]
             return self._cmd("world", *args)
         if role == "robot":
             args = self._common()
@@ -130,11 +143,30 @@ class Stack:
             return self._cmd("drone", *self._common())
         if role == "camera":
             return self._cmd("camera", *self._common(), "--rate-hz", str(spec.camera_hz))
+        if role == "perception":
+            return self._cmd(
+                "serve",
+                "--backend",
+                "detector",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(spec.perception_port),
+            )
+        if role == "bridge":
+            return self._cmd("perception-bridge", *self._common(), "--url", self.perception_url)
         raise ValueError(f"unknown role {role!r}")
+
+    @property
+    def perception_url(self) -> str:
+        return f"http://127.0.0.1:{self.spec.perception_port}"
 
     def start_all(self) -> None:
         self.start("router")
+        if self.spec.perception:
+            self.start("perception")  # first: it takes the longest to load
         roles = ["world", "drone", "robot"] + (["camera"] if self.spec.camera_hz else [])
+        roles += ["bridge"] if self.spec.perception else []
         for role in roles:
             self.start(role)
 
@@ -166,6 +198,7 @@ class Stack:
             for f in files:
                 f.close()
         self._logs.clear()
+        self._state_dir.cleanup()
 
     def __enter__(self) -> Stack:
         return self

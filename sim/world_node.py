@@ -39,6 +39,7 @@ from shared.messages import (
     LidarScan,
     ObstacleInfo,
     ObstaclePoses,
+    PerceptionParams,
     Pose,
     RobotCommand,
     RunOutcome,
@@ -95,10 +96,14 @@ class WorldNode:
         self.command = bus.latest(keys.robot_cmd, RobotCommand)
         self.ack = bus.latest(keys.camera_ack, Ack)
         self.params = bus.latest(keys.params_active, ActiveParamsMsg)
+        self.perception_ack = bus.latest(keys.perception_ack, Ack)
+        self.perceived = bus.queue(keys.params_perception, PerceptionParams)
+        # what perception answered, and when the robot adopted a perceived case
+        self._perception: dict[str, Any] = {"answers": 0, "last": None, "adopted": None}
         bus.token("world")
         self.world = World(scenario, cfg.run.world, noise_seed=scenario.seed or 0)
         self.goal = np.array([scenario.goal.x, scenario.goal.y])
-        self.missed: dict[str, int] = {"drone": 0, "robot": 0, "camera": 0}
+        self.missed: dict[str, int] = {"drone": 0, "robot": 0, "camera": 0, "perception": 0}
         self.interventions = 0
         self._links_formed = 0
         self._active_links: set[int] = set()
@@ -216,6 +221,7 @@ class WorldNode:
         ]
         if frame_due:
             waits.append(("camera", self.ack, "1"))
+            waits.append(("perception", self.perception_ack, "1"))
         for role, latest, ident in waits:
             while True:
                 msg = latest.get()
@@ -342,6 +348,7 @@ class WorldNode:
                 trace.stuck = True
                 logger.warning("robot reports itself stuck at t=%.1f s", t)
                 break
+            self._note_perception(t)
             if rec is not None:
                 self._record(rec, t, ds, rs)
                 pm = self.params.get()
@@ -367,7 +374,30 @@ class WorldNode:
         summary["timing"] = cfg.timing
         summary["missed_answers"] = dict(self.missed)
         summary["dropped_messages"] = drop_counts()
+        summary["perception"] = self._perception
         return summary
+
+    def _note_perception(self, t: float) -> None:
+        """Keep what perception said, and when the robot first ran on a perceived case."""
+        p = self._perception
+        for ans in self.perceived.drain():
+            p["answers"] += 1
+            p["last"] = {
+                "case_id": ans.case_id,
+                "confident": ans.confident,
+                "distance": round(ans.distance, 4),
+                "t": round(ans.t, 3),
+            }
+        pm = self.params.get()
+        if pm is not None and pm.source == "perception":
+            adopted = p["adopted"]
+            if adopted is None or adopted["case_id"] != pm.case_id:
+                last = p["last"] or {}
+                p["adopted"] = {
+                    "case_id": pm.case_id,
+                    "t": round(t, 3),
+                    "distance": last.get("distance"),
+                }
 
     def _record(self, rec: Any, t: float, ds: Any, rs: Any) -> None:
         sp = self.setpoint.get()

@@ -17,6 +17,9 @@ PURE = [
     ROOT / "sim" / "metrics.py",
     ROOT / "sim" / "flight_controller.py",
     ROOT / "sim" / "lidar.py",
+    # the perception service's maths: the scene template, the cases, the confidence rules,
+    # motion and the pointing parser
+    *(ROOT / "services" / "vlm_rag" / f"{m}.py" for m in ("scene", "cases", "retrieval", "motion")),
 ]
 FORBIDDEN = {
     "zenoh",
