@@ -11,15 +11,17 @@ ROOT = Path(__file__).resolve().parents[1]
 # Pure cores: numpy-only maths, never an I/O framework.
 # The agents' and shared modules are pure, all but their bus and command-line adapters.
 ADAPTERS = {"node.py", "bus.py", "cli.py"}
+# the service's maths: the scene template, the cases, the confidence rules, motion
+PURE_SERVICE = {
+    ROOT / "services" / "vlm_rag" / f"{m}.py" for m in ("scene", "cases", "retrieval", "motion")
+}
 PURE = [
     *(f for f in sorted((ROOT / "agents").rglob("*.py")) if f.name not in ADAPTERS),
     *(f for f in sorted((ROOT / "shared").glob("*.py")) if f.name not in ADAPTERS),
     ROOT / "sim" / "metrics.py",
     ROOT / "sim" / "flight_controller.py",
     ROOT / "sim" / "lidar.py",
-    # the perception service's maths: the scene template, the cases, the confidence rules,
-    # motion and the pointing parser
-    *(ROOT / "services" / "vlm_rag" / f"{m}.py" for m in ("scene", "cases", "retrieval", "motion")),
+    *sorted(PURE_SERVICE),
 ]
 FORBIDDEN = {
     "zenoh",
@@ -33,7 +35,8 @@ FORBIDDEN = {
     "services",
     "tests",
 }
-ALLOWED: dict[Path, set[str]] = {}
+# the service's pure modules import each other (and nothing else of the service)
+ALLOWED: dict[Path, set[str]] = {p: {"services"} for p in PURE_SERVICE}
 
 
 def _imports(path: Path) -> set[str]:
@@ -54,6 +57,18 @@ def test_pure_cores_import_no_simulator_bus_or_service() -> None:
         if hits:
             bad[str(path.relative_to(ROOT))] = sorted(hits)
     assert not bad, bad
+
+
+def test_pure_service_modules_import_only_each_other() -> None:
+    pure = {f"services.vlm_rag.{p.stem}" for p in PURE_SERVICE}
+    for path in PURE_SERVICE:
+        tree = ast.parse(path.read_text())
+        used = {
+            n.module
+            for n in ast.walk(tree)
+            if isinstance(n, ast.ImportFrom) and n.module and n.module.startswith("services")
+        }
+        assert used <= pure, (path.name, used - pure)
 
 
 def test_agent_nodes_import_no_simulator() -> None:
