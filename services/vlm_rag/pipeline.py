@@ -86,7 +86,7 @@ class Perceiver:
         be.load()
         return cls(
             be,
-            embedder or Embedder.load(),
+            embedder or Embedder.load(cache_size=s.embed_cache_size),
             db or CaseDatabase.load(default_cases_path()),
             rules_from(s),
             s.search_k,

@@ -86,6 +86,8 @@ class Settings(BaseSettings):
     fallback_case: str = "III"
     # neighbours fetched from the index per request
     search_k: int = Field(default=16, ge=2, le=1024)
+    # descriptions whose embeddings are kept (0: embed every request afresh)
+    embed_cache_size: int = Field(default=4096, ge=0)
     # PyTorch intra-op threads for the backend and the embedder (0: PyTorch's default)
     torch_threads: int = Field(default=1, ge=0, le=256)
     # the camera
