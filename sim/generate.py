@@ -70,6 +70,30 @@ GENERATED_ARENA = Arena(-5.0, 5.0, -3.5, 3.5)
 FIRST_SHORT_S = 3.4
 # the cruise speed's share of v_nominal assumed for k_impF, with a margin [-]
 K_CRUISE = 0.8
+# tall obstacles (racks, pillars) stand at least this far apart, footprint to footprint [m]:
+# two racks cannot interpenetrate, and two that touch look like one from the ceiling camera
+TALL_GAP_M = 0.3
+
+
+def _boundary(ob: Obstacle2D, n: int = 24) -> FloatArray:
+    """Points (n, 2) [m; world] on the footprint's boundary."""
+    a = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    if ob.shape == "cylinder":
+        return ob.center_w + ob.size[0] * np.column_stack([np.cos(a), np.sin(a)])
+    hx, hy = ob.size
+    # the rectangle's boundary by its support in each direction, then rotated
+    d = np.column_stack([np.cos(a), np.sin(a)])
+    scale = 1.0 / np.maximum(np.abs(d[:, 0]) / hx, np.abs(d[:, 1]) / hy)
+    local = d * scale[:, None]
+    c, s = math.cos(ob.yaw), math.sin(ob.yaw)
+    rot = np.array([[c, -s], [s, c]])
+    pts: FloatArray = ob.center_w + local @ rot.T
+    return pts
+
+
+def footprint_gap(a: Obstacle2D, b: Obstacle2D) -> float:
+    """The smallest distance [m] between two footprints (negative when they overlap)."""
+    return float(min(np.min(a.distance(_boundary(b))), np.min(b.distance(_boundary(a)))))
 
 
 def oracle_drone_path(
@@ -189,6 +213,9 @@ def _draw(
     if not (arena.contains(start, 0.75) and arena.contains(goal, 0.75)):
         return None
     tall = _place_tall(rng, spec, start, goal)
+    for i, a in enumerate(tall):
+        if any(footprint_gap(a, b) < TALL_GAP_M for b in tall[i + 1 :]):
+            return None
     for ob in tall:
         if float(ob.distance(start)[0]) < 1.0 or float(ob.distance(goal)[0]) < 1.0:
             return None
