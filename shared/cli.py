@@ -532,8 +532,7 @@ def up(
     ] = "on",
     fleet: FleetOpt = "default",
 ) -> None:
-    """Start router, world, camera, perception and agents as separate processes on loopback;
-    run; stop all."""
+    """Run the whole stack as processes on loopback (router, world, camera, perception, agents)."""
     import threading
 
     from shared.runtime import install_signal_handlers, setup_logging
@@ -704,6 +703,17 @@ def serve(
     if settings.backend not in backend_names():
         _fail(f"--backend: {settings.backend!r} is not one of {', '.join(backend_names())}")
     run_server(settings)
+
+
+def _register_perception_tools() -> None:
+    """``train-detector`` and ``perception-eval`` (they import torch only when they run)."""
+    from services.vlm_rag.detector.cli import perception_eval, train_detector
+
+    app.command("train-detector")(train_detector)
+    app.command("perception-eval")(perception_eval)
+
+
+_register_perception_tools()
 
 
 def main() -> None:

@@ -23,6 +23,10 @@ COMMANDS = [
     "up",
     "mission",
     "params",
+    "serve",
+    "perception-bridge",
+    "train-detector",
+    "perception-eval",
 ]
 
 
@@ -40,6 +44,17 @@ def test_every_help_page_reads(command: list[str]) -> None:
     assert "Usage" in out.stdout
     if command:
         assert "--" in out.stdout  # options are listed
+
+
+def test_bad_perception_options_are_one_line_errors() -> None:
+    out = _swarmvlm("serve", "--backend", "nonsense")
+    assert out.returncode == 2 and "--backend" in out.stderr, out.stderr
+    out = _swarmvlm("serve", "--backend-options", "{not json")
+    assert out.returncode == 2 and "not JSON" in out.stderr, out.stderr
+    out = _swarmvlm("up", "--perception", "maybe")
+    assert out.returncode == 2 and "--perception" in out.stderr, out.stderr
+    out = _swarmvlm("perception-bridge", "--period-s", "0")
+    assert out.returncode == 2 and "--period-s" in out.stderr, out.stderr
 
 
 @pytest.mark.sim

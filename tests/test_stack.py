@@ -259,21 +259,31 @@ def test_up_on_ctrl_c_leaves_no_process_behind(tmp_path: Path) -> None:
 
 
 @pytest.mark.sim
-def test_up_json_prints_the_same_summary_keys_as_sim() -> None:
+def test_up_with_perception_chooses_case_two_and_runs_on_it() -> None:
+    """``swarmvlm up --scenario case2``: the perception service (detector) and its bridge
+    start with the rest; perception chooses case II and the agents adopt its parameters; the
+    summary has every key ``sim`` prints, and says what perception chose, when and how far."""
     exe = Path(sys.executable).with_name("swarmvlm")
     out = subprocess.run(
-        [str(exe), "up", "--scenario", "case2", "--params", "II", "--json"],
+        [str(exe), "up", "--scenario", "case2", "--json"],
         capture_output=True,
         text=True,
-        timeout=240,
+        timeout=280,
         check=False,
     )
-    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.returncode == 0, out.stderr[-3000:]
     up = json.loads(out.stdout)
     sim = run_scenario(load_scenario("case2"), "II")
     assert set(sim) <= set(up)
+    assert up["success"], up
+    chosen = up["perception"]["adopted"]
+    assert chosen is not None and chosen["case_id"] == "II", up["perception"]
+    assert chosen["t"] <= 3.0 and chosen["distance"] is not None and chosen["distance"] < 0.02
+    # the run ends on perception's parameters (Table I row II)
+    assert up["params"]["case_id"] == "II" and up["params"]["source"] == "perception", up["params"]
+    assert up["missed_answers"]["perception"] == 0
     # every process's log lines carry its name
-    for role in ("router", "world", "drone", "robot"):
+    for role in ("router", "world", "drone", "robot", "camera", "perception", "bridge"):
         assert f"[{role}]" in out.stderr, role
 
 
