@@ -29,7 +29,7 @@ test: $(STAMP)
 lint: $(STAMP)
 	.venv/bin/ruff check .
 	.venv/bin/ruff format --check .
-	.venv/bin/mypy shared agents sim
+	.venv/bin/mypy shared agents sim services
 
 ## bench: the benchmarks under bench/ (not part of the tests)
 bench: $(STAMP)

@@ -388,3 +388,32 @@ def test_stale_world_poses_make_both_agents_command_zero_motion() -> None:
     assert all(p.holding and "stale" in p.reason for p in frozen_plans)
     assert all(p.velocity == (0.0, 0.0, 0.0) for p in frozen_plans)
     assert msg is not None and msg.summary["success"], None if msg is None else msg.summary
+
+
+def test_perception_failing_mid_run_stops_nothing() -> None:
+    """The perception service dies after the robot adopted its case: the bridge's requests fail
+    (it retries with backoff), nothing else changes, and the run completes on the last good
+    parameters."""
+    spec = StackSpec(scenario="case2", camera_hz=1, perception=True, timeout_s=240)
+    with Stack(spec) as s:
+        s.start("router")
+        w = Watcher(spec.endpoint)
+        active = w.bus.latest(w.keys.params_active, ActiveParamsMsg)
+        try:
+            s.start("perception")
+            for role in ("world", "drone", "robot", "camera", "bridge"):
+                s.start(role)
+            got = active.wait(lambda m: m.source == "perception", timeout=180.0)
+            assert got is not None and got.case_id == "II", got
+            s.kill("perception")  # the server goes away without a word
+            t_kill = w.sim_time()
+            msg = w.outcome.wait(timeout=180.0)
+            assert msg is not None, "no outcome after the service died"
+            summary = msg.summary
+            assert summary["success"] and summary["collisions"] == 0, summary
+            assert summary["sim_time_s"] > t_kill + 2.0  # the run went on well past the kill
+            assert summary["params"]["case_id"] == "II"
+            assert summary["params"]["source"] == "perception"
+            assert summary["missed_answers"]["perception"] == 0  # the bridge kept answering
+        finally:
+            w.close()

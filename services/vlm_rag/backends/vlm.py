@@ -262,7 +262,7 @@ class VlmBackend:
             )
             model = AutoModelForImageTextToText.from_pretrained(cfg.model, **kwargs)
             if quantization == "none":
-                model = model.to(device)
+                model = model.to(device)  # type: ignore[arg-type]  # stub: to(device: str)
         except (OSError, ValueError, KeyError, ImportError, RuntimeError) as exc:
             raise BackendError(
                 f"could not load VLM {cfg.model!r} from local files (no download is tried; give "

@@ -133,6 +133,17 @@ def _eval_world(task: tuple[int, int, str]) -> dict[str, Any]:
     return out
 
 
+def _jpeg_round_trip(frame: Any) -> Any:
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    from sim.camera import encode_jpeg
+
+    return np.asarray(Image.open(io.BytesIO(encode_jpeg(frame))).convert("RGB"))
+
+
 def _true_case(family: str, tall: int, short: int, motion: bool) -> str:
     if family == "case4":
         return "IV" if motion else "III"
@@ -151,8 +162,14 @@ def run_perception_eval(
     seed_start: int = 0,
     workers: int = 2,
     progress: bool = True,
+    encoding: str = "raw",
 ) -> dict[str, Any]:
-    """Score the pipeline with ``backend`` on fresh frames; returns the report as a dict."""
+    """Score the pipeline with ``backend`` on fresh frames; returns the report as a dict.
+
+    ``encoding`` is what each frame goes through before it is perceived: ``raw`` (the pixels as
+    rendered; a PNG upload decodes to exactly these), or ``jpeg`` (quality 90, what the camera
+    process publishes on the bus and the bridge sends in the stack).
+    """
     from tqdm import tqdm
 
     from services.vlm_rag.pipeline import Perceiver
@@ -163,9 +180,17 @@ def run_perception_eval(
             f"evaluation seeds must lie in [0, {EVAL_SEED_LIMIT}) (training uses the rest); "
             f"got {seed_start} .. {seed_start + n_seeds - 1}"
         )
+    if encoding not in ("raw", "jpeg"):
+        raise ValueError(f"encoding must be raw or jpeg, got {encoding!r}")
+    recode = _jpeg_round_trip if encoding == "jpeg" else None
     perceiver = Perceiver.create(backend=backend)
     tasks = [(i, seed_start + i, light) for light in ("good", "poor") for i in range(n_seeds)]
-    report: dict[str, Any] = {"backend": backend, "seed_start": seed_start, "lighting": {}}
+    report: dict[str, Any] = {
+        "backend": backend,
+        "seed_start": seed_start,
+        "encoding": encoding,
+        "lighting": {},
+    }
     acc: dict[str, dict[str, Any]] = {
         light: {
             "confusion": [[0] * len(CASES) for _ in CASES],
@@ -185,6 +210,8 @@ def run_perception_eval(
         if "pair" in res:
             requests.append((res["pair"], True))
         for frames, motion in requests:
+            if recode is not None:
+                frames = [recode(f) for f in frames]
             ans = perceiver.perceive(frames)
             truth = _true_case(res["family"], res["tall"], res["short"], motion)
             a["confusion"][CASES.index(truth)][CASES.index(ans.case_id)] += 1
@@ -243,7 +270,10 @@ def run_perception_eval(
 
 def format_report(report: dict[str, Any]) -> str:
     """The report as text: per lighting, the confusion matrix and the accuracies."""
-    lines = [f"perception-eval: backend {report['backend']}, seeds from {report['seed_start']}"]
+    lines = [
+        f"perception-eval: backend {report['backend']}, seeds from {report['seed_start']}, "
+        f"frames {report['encoding']}"
+    ]
     for light, r in report["lighting"].items():
         lines.append("")
         lines.append(f"lighting {light}: {r['requests']} requests")
@@ -269,12 +299,21 @@ def perception_eval(
         int, typer.Option("--seed-start", help="First layout seed (< 1000000).")
     ] = 0,
     workers: Annotated[int, typer.Option("--workers", help="Rendering processes (<= 2).")] = 2,
+    encoding: Annotated[
+        str,
+        typer.Option(
+            "--encoding",
+            help="raw (as rendered; what a PNG carries) or jpeg (what the bus carries).",
+        ),
+    ] = "raw",
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:
     """Case accuracy of the perception pipeline on fresh frames of unseen seeds, per lighting."""
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
-        report = run_perception_eval(frames_per_lighting, backend, seed_start, workers)
+        report = run_perception_eval(
+            frames_per_lighting, backend, seed_start, workers, encoding=encoding
+        )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     typer.echo(json.dumps(report, indent=2) if as_json else format_report(report))

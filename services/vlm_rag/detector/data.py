@@ -31,6 +31,7 @@ import tempfile
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -94,7 +95,7 @@ def downsample(frame: NDArray[np.uint8]) -> NDArray[np.uint8]:
     return out
 
 
-def label_rows(obstacles: list, camera: object) -> NDArray[np.float32]:
+def label_rows(obstacles: list[Any], camera: object) -> NDArray[np.float32]:
     """Label rows (MAX_OBJECTS, 8) of ``obstacles`` (``Obstacle2D``) seen by ``camera``
     (a ``CameraCalibration``): kind, bounding-volume centre pixel, footprint-centre pixel
     [px; full resolution], floor centre [m; world] and height [m]."""
@@ -257,7 +258,7 @@ def build_dataset(
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
         os.close(fd)
         with open(tmp, "wb") as fh:
-            np.savez(fh, **asdict_ds(ds))
+            np.savez(fh, **asdict_ds(ds))  # type: ignore[arg-type]  # numpy stub: kwargs arrays
         os.replace(tmp, path)
         logger.info("cached %d frames in %s", len(ds), path)
     return ds

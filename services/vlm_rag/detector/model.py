@@ -67,8 +67,10 @@ class DetectorNet(nn.Module):
         self.refine = _conv(32, 32)
         self.head = nn.Sequential(nn.Conv2d(32, 32, 1), nn.ReLU(inplace=True), nn.Conv2d(32, 5, 1))
         # heatmap prior: about 1 % of the cells hold a centre (CenterNet's bias init)
+        last = self.head[-1]
+        assert isinstance(last, nn.Conv2d) and last.bias is not None
         with torch.no_grad():
-            self.head[-1].bias[:2].fill_(-4.6)
+            last.bias[:2].fill_(-4.6)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, _, h, w = x.shape
@@ -81,7 +83,8 @@ class DetectorNet(nn.Module):
         ctx = self.lateral(self.context(f))
         f = self.fuse(f + F.interpolate(ctx, size=f.shape[-2:], mode="nearest"))
         up = F.interpolate(self.reduce(f), size=skip.shape[-2:], mode="nearest")
-        return self.head(self.refine(skip + up))
+        out: torch.Tensor = self.head(self.refine(skip + up))
+        return out
 
 
 @dataclass(frozen=True)
