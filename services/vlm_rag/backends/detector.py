@@ -12,8 +12,12 @@ at half the predicted height, i.e. the centre of the footprint (parallax taken o
 frames, :func:`~services.vlm_rag.motion.mark_motion` says which obstacles moved.
 
 Options: ``weights`` (path; default ``services/vlm_rag/weights/detector.pt``), ``threads``
-(torch intra-op threads, default 1), ``score_threshold`` (heatmap score a centre needs, default
-0.4). Only 640x480 frames are accepted: the weights were trained on that camera.
+(torch intra-op threads, default 1), ``tta`` (test-time augmentation: ``flip4``, the default,
+runs the frame and its three mirror images as one batch and averages the four heatmaps; ``none``
+runs it once, about 3.5 times faster), ``score_threshold`` (heatmap score a centre needs;
+default 0.3 with ``flip4``, 0.4 with ``none``, each the best exact-count accuracy on the
+held-out seeds 0-149 of the model card). Only 640x480 frames are accepted: the weights were
+trained on that camera.
 """
 
 from __future__ import annotations
@@ -34,8 +38,9 @@ logger = logging.getLogger(__name__)
 
 # the packaged weights
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "detector.pt"
-# heatmap score a detection needs [0-1]
-DEFAULT_SCORE_THRESHOLD = 0.4
+# heatmap score a detection needs [0-1], per test-time augmentation (chosen on held-out seeds)
+DEFAULT_SCORE_THRESHOLD = {"flip4": 0.3, "none": 0.4}
+TTA_MODES = ("flip4", "none")
 # the frame size the weights were trained on (width, height) [px]
 FRAME_SIZE = (640, 480)
 
@@ -50,7 +55,8 @@ class DetectorBackend:
         calibration: CameraCalibration,
         weights: Path = DEFAULT_WEIGHTS,
         threads: int = 1,
-        score_threshold: float = DEFAULT_SCORE_THRESHOLD,
+        score_threshold: float | None = None,
+        tta: str = "flip4",
     ) -> None:
         if (calibration.width, calibration.height) != FRAME_SIZE:
             raise ValueError(
@@ -59,8 +65,13 @@ class DetectorBackend:
             )
         if threads < 1:
             raise ValueError(f"threads must be at least 1, got {threads}")
+        if tta not in TTA_MODES:
+            raise ValueError(f"tta must be one of {', '.join(TTA_MODES)}, got {tta!r}")
+        if score_threshold is None:
+            score_threshold = DEFAULT_SCORE_THRESHOLD[tta]
         if not 0.0 < score_threshold < 1.0:
             raise ValueError(f"score_threshold must lie in (0, 1), got {score_threshold}")
+        self.tta = tta
         self.calibration = calibration
         self.weights = Path(weights)
         self.threads = int(threads)
@@ -101,7 +112,19 @@ class DetectorBackend:
         small = downsample(frame)
         x = torch.from_numpy(small).permute(2, 0, 1)[None].float().div_(255.0)
         with torch.inference_mode():
-            out = self._net(x)[0]
+            if self.tta == "flip4":
+                # the frame and its mirror images (the principal point is the image centre, so
+                # a mirrored frame is a frame of the mirrored world, as in training), one batch
+                flips: tuple[tuple[int, ...], ...] = ((), (-1,), (-2,), (-1, -2))
+                batch = torch.cat([x.flip(d) if d else x for d in flips])
+                outs = self._net(batch)
+                heat = torch.stack(
+                    [outs[i, :2].flip(d) if d else outs[i, :2] for i, d in enumerate(flips)]
+                ).mean(0)
+                out = outs[0].clone()
+                out[:2] = heat  # offsets and heights from the frame as it is
+            else:
+                out = self._net(x)[0]
         dets = decode(out, self.score_threshold)
         if not dets:
             return []
@@ -136,8 +159,8 @@ class DetectorBackend:
 
 
 def build(calibration: CameraCalibration, options: dict[str, object]) -> DetectorBackend:
-    """The factory entry: options ``weights``, ``threads``, ``score_threshold``."""
-    known = {"weights", "threads", "score_threshold"}
+    """The factory entry: options ``weights``, ``threads``, ``tta``, ``score_threshold``."""
+    known = {"weights", "threads", "score_threshold", "tta"}
     unknown = sorted(set(options) - known)
     if unknown:
         logger.warning("detector: ignoring unknown option(s) %s", unknown)
@@ -148,5 +171,6 @@ def build(calibration: CameraCalibration, options: dict[str, object]) -> Detecto
         calibration,
         weights=Path(str(weights)),
         threads=1 if threads is None else int(str(threads)),
-        score_threshold=DEFAULT_SCORE_THRESHOLD if threshold is None else float(str(threshold)),
+        score_threshold=None if threshold is None else float(str(threshold)),
+        tta=str(options.get("tta") or "flip4"),
     )

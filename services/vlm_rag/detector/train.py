@@ -221,6 +221,7 @@ def save_weights(net: DetectorNet, path: Path, meta: dict[str, object]) -> None:
     os.close(fd)
     try:
         torch.save({"state_dict": state, "meta": _plain(meta)}, tmp)
+        os.chmod(tmp, 0o644)  # mkstemp makes it 0600; weights are for every user to read
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
