@@ -58,7 +58,7 @@ def test_replicas_succeed_through_the_stack_like_the_in_process_runner(
     for key in ("drone_path_m", "robot_path_m"):
         assert abs(up[key] - sim[key]) <= 0.01 * sim[key], (key, up[key], sim[key])
     assert up["timing"] == "lockstep"
-    assert up["missed_answers"] == {"drone": 0, "robot": 0, "camera": 0}
+    assert up["missed_answers"] == {"drone": 0, "robot": 0, "camera": 0, "perception": 0}
     assert up["params"]["case_id"] == load_scenario(name).family
     assert up["params"]["source"] == "operator"
 
