@@ -33,10 +33,7 @@ PONG = textwrap.dedent("""
     c.insert_json5("scouting/multicast/enabled", "false")
     s = zenoh.open(c)
     pub = s.declare_publisher("bench/pong", express=%s)
-    sub = s.declare_subscriber(
-        "bench/ping",
-        zenoh.handlers.Callback(lambda smp: pub.put(smp.payload.to_bytes()), indirect=%s),
-    )
+    sub = s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload.to_bytes()))
     sys.stdin.read()
     s.close()
 """)
@@ -47,16 +44,11 @@ def pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, int(q * len(xs)))]
 
 
-def bare_ping_pong(
-    endpoint: str, n: int, express: bool = True, indirect: bool = True
-) -> list[float]:
-    """Round trips [s] of a 200-byte ping echoed by a second process. ``indirect``: zenoh-python's
-    default callbacks (each sample handed to a Python thread of its own first), or, if False,
-    callbacks run on the receiving Zenoh thread, as the project's bus runs them."""
+def bare_ping_pong(endpoint: str, n: int, express: bool = True) -> list[float]:
     import zenoh
 
     pong = subprocess.Popen(
-        [sys.executable, "-c", PONG % (endpoint, express, indirect)], stdin=subprocess.PIPE
+        [sys.executable, "-c", PONG % (endpoint, express)], stdin=subprocess.PIPE
     )
     c = zenoh.Config()
     c.insert_json5("mode", '"client"')
@@ -64,9 +56,7 @@ def bare_ping_pong(
     c.insert_json5("scouting/multicast/enabled", "false")
     s = zenoh.open(c)
     got = threading.Event()
-    sub = s.declare_subscriber(
-        "bench/pong", zenoh.handlers.Callback(lambda smp: got.set(), indirect=indirect)
-    )
+    sub = s.declare_subscriber("bench/pong", lambda smp: got.set())
     pub = s.declare_publisher("bench/ping", express=express)
     payload = b"x" * 200
     out: list[float] = []
@@ -144,26 +134,20 @@ def main() -> None:
         stack.start("router")
         time.sleep(0.5)
         bare = bare_ping_pong(spec.endpoint, args.pings)
-        bare_direct = bare_ping_pong(spec.endpoint, args.pings, indirect=False)
         trips, summary = agents_round_trip(spec.endpoint)
     print(f"machine: {platform.platform()}, python {platform.python_version()}")
     print("| round trip | n | p50 us | p99 us |")
     print("|---|---|---|---|")
     print(
-        f"| bare zenoh ping-pong (200 B), default callbacks | {len(bare)} | "
-        f"{pct(bare, 0.5) * 1e6:.0f} | {pct(bare, 0.99) * 1e6:.0f} |"
-    )
-    print(
-        f"| bare zenoh ping-pong (200 B), direct callbacks | {len(bare_direct)} | "
-        f"{pct(bare_direct, 0.5) * 1e6:.0f} | {pct(bare_direct, 0.99) * 1e6:.0f} |"
+        f"| bare zenoh ping-pong (200 B) | {len(bare)} | {pct(bare, 0.5) * 1e6:.0f} | "
+        f"{pct(bare, 0.99) * 1e6:.0f} |"
     )
     print(
         f"| pose -> command through both agents | {len(trips)} | "
         f"{pct(trips, 0.5) * 1e6:.0f} | {pct(trips, 0.99) * 1e6:.0f} |"
     )
     print(
-        f"ratio of p50s: {pct(trips, 0.5) / pct(bare, 0.5):.2f}x against default callbacks, "
-        f"{pct(trips, 0.5) / pct(bare_direct, 0.5):.2f}x against direct ones; run success "
+        f"ratio of p50s: {pct(trips, 0.5) / pct(bare, 0.5):.2f}x; run success "
         f"{summary.get('success')}, mean trip {statistics.mean(trips) * 1e6:.0f} us"
     )
 

@@ -103,7 +103,10 @@ def main() -> None:
     ap.add_argument("--requests", type=int, default=300)
     ap.add_argument("--backend", default="detector")
     args = ap.parse_args()
-    frames = {"good (PNG 9 kB)": frame_png("case2_good"), "poor (PNG)": frame_png("case2_poor")}
+    frames = {
+        "case2, good light": frame_png("case2_good"),
+        "case2, poor light": frame_png("case2_poor"),
+    }
     print(
         f"machine: {platform.platform()}, {os.cpu_count()} cpus, python {platform.python_version()}"
     )
@@ -123,7 +126,7 @@ def main() -> None:
                 med = {k: statistics.median(s[k] for s in stages) for k in stages[0]}
                 rps = concurrent(url, png, 4, max(args.requests // 4, 10))
                 print(
-                    f"| {label} ({len(png) // 1024} kB) | {'on' if cache else 'off'} | "
+                    f"| {label}, PNG {len(png) // 1024} kB | {'on' if cache else 'off'} | "
                     f"{pct(lat, 0.5) * 1e3:.1f} | {pct(lat, 0.99) * 1e3:.1f} | "
                     f"{med['decode']:.1f} | {med['model']:.1f} | {med['embed']:.2f} | "
                     f"{med['search']:.2f} | {rps:.0f} |"

@@ -448,16 +448,6 @@ class _ErrorLog:
         logger.exception("%s on %s raised (%d so far)", what, key, count)
 
 
-def _direct(callback: Callable[[zenoh.Sample], None]) -> Any:
-    """``callback`` run on the Zenoh thread that received the sample.
-
-    zenoh-python's default (``indirect=True``) hands every sample to a Python thread of its own
-    first: one more thread wake-up per message. These callbacks only decode and store, so they
-    run where the sample arrives (``bench/bus_latency.py`` measures both ways).
-    """
-    return zenoh.handlers.Callback(callback, indirect=False)
-
-
 class Bus:
     """One Zenoh session and everything declared on it; a context manager.
 
@@ -528,7 +518,7 @@ class Bus:
 
         with self._lock:
             self._check_open()
-            self._declared.append(self._session.declare_subscriber(key, _direct(callback)))
+            self._declared.append(self._session.declare_subscriber(key, callback))
 
     def latest(self, key: str, model: type[M]) -> Latest[M]:
         """The newest ``model`` message on ``key``, kept up to date."""
@@ -571,7 +561,7 @@ class Bus:
             self._check_open()
             self._declared.append(
                 self._session.liveliness().declare_subscriber(
-                    self.keys.alive_all, _direct(callback), history=True
+                    self.keys.alive_all, callback, history=True
                 )
             )
         return alive_set

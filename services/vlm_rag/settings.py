@@ -88,8 +88,9 @@ class Settings(BaseSettings):
     search_k: int = Field(default=16, ge=2, le=1024)
     # descriptions whose embeddings are kept (0: embed every request afresh)
     embed_cache_size: int = Field(default=4096, ge=0)
-    # PyTorch intra-op threads for the backend and the embedder (0: PyTorch's default)
-    torch_threads: int = Field(default=1, ge=0, le=256)
+    # PyTorch intra-op threads for the backend and the embedder (0: PyTorch's default, one per
+    # core). The model runs one request at a time, so its threads are how it uses the cores.
+    torch_threads: int = Field(default=0, ge=0, le=256)
     # the camera
     calibration: Calibration = Field(default_factory=Calibration)
     # log level of the service

@@ -12,9 +12,10 @@ at half the predicted height, i.e. the centre of the footprint (parallax taken o
 frames, :func:`~services.vlm_rag.motion.mark_motion` says which obstacles moved.
 
 Options: ``weights`` (path; default ``services/vlm_rag/weights/detector.pt``), ``threads``
-(torch intra-op threads, default 1), ``tta`` (test-time augmentation: ``flip4``, the default,
-runs the frame and its three mirror images as one batch and averages the four heatmaps; ``none``
-runs it once, about 3.5 times faster), ``score_threshold`` (heatmap score a centre needs;
+(torch intra-op threads; default: as the service set them), ``tta`` (test-time augmentation:
+``flip4``, the default, runs the frame and its three mirror images as one batch and averages
+the four heatmaps; ``none`` runs it once, about 3.5 times faster), ``score_threshold``
+(heatmap score a centre needs;
 default 0.3 with ``flip4``, 0.4 with ``none``, each the best exact-count accuracy on the
 held-out seeds 0-149 of the model card). Only 640x480 frames are accepted: the weights were
 trained on that camera.
@@ -54,7 +55,7 @@ class DetectorBackend:
         self,
         calibration: CameraCalibration,
         weights: Path = DEFAULT_WEIGHTS,
-        threads: int = 1,
+        threads: int | None = None,
         score_threshold: float | None = None,
         tta: str = "flip4",
     ) -> None:
@@ -63,7 +64,7 @@ class DetectorBackend:
                 f"the detector was trained on {FRAME_SIZE[0]}x{FRAME_SIZE[1]} frames; the "
                 f"calibration is {calibration.width}x{calibration.height}"
             )
-        if threads < 1:
+        if threads is not None and threads < 1:
             raise ValueError(f"threads must be at least 1, got {threads}")
         if tta not in TTA_MODES:
             raise ValueError(f"tta must be one of {', '.join(TTA_MODES)}, got {tta!r}")
@@ -74,7 +75,7 @@ class DetectorBackend:
         self.tta = tta
         self.calibration = calibration
         self.weights = Path(weights)
-        self.threads = int(threads)
+        self.threads = threads
         self.score_threshold = float(score_threshold)
         self._net: Any = None
 
@@ -89,7 +90,8 @@ class DetectorBackend:
                 f"detector weights not found at {self.weights}; train them with "
                 "`swarmvlm train-detector --out <path>`"
             )
-        torch.set_num_threads(self.threads)
+        if self.threads is not None:
+            torch.set_num_threads(self.threads)
         try:
             blob = torch.load(self.weights, map_location="cpu", weights_only=True)
             net = DetectorNet()
@@ -98,7 +100,13 @@ class DetectorBackend:
             raise BackendError(f"cannot load detector weights {self.weights}: {exc}") from exc
         net.eval()
         self._net = net
-        logger.info("detector loaded from %s (%d threads)", self.weights, self.threads)
+        logger.info(
+            "detector loaded from %s (%d torch threads, tta %s, threshold %.2f)",
+            self.weights,
+            torch.get_num_threads(),
+            self.tta,
+            self.score_threshold,
+        )
 
     def detect(self, frame: FrameU8) -> list[SceneObstacle]:
         """The obstacles in one (480, 640, 3) uint8 frame, ``moving`` None."""
@@ -170,7 +178,7 @@ def build(calibration: CameraCalibration, options: dict[str, object]) -> Detecto
     return DetectorBackend(
         calibration,
         weights=Path(str(weights)),
-        threads=1 if threads is None else int(str(threads)),
+        threads=None if threads is None else int(str(threads)),
         score_threshold=None if threshold is None else float(str(threshold)),
         tta=str(options.get("tta") or "flip4"),
     )
