@@ -215,11 +215,9 @@ class WorldNode:
     # ----------------------------------------------------------------- barrier
     def _await(self, tick: int, frame_due: bool) -> None:
         deadline = time.monotonic() + self.cfg.barrier_timeout_s
-        # the robot answers last as a rule (its tick is the longer one): waiting on it first
-        # wakes this process once per tick, not once per answer while the robot still computes
         waits: list[tuple[str, Any, str]] = [
-            ("robot", self.command, self.keys.robot_id),
             ("drone", self.setpoint, self.keys.drone_id),
+            ("robot", self.command, self.keys.robot_id),
         ]
         if frame_due:
             waits.append(("camera", self.ack, "1"))
