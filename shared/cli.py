@@ -138,6 +138,16 @@ def _print_summary(summary: dict[str, Any]) -> None:
         f"time            {summary['sim_time_s']:.2f} s simulated in "
         f"{summary['wall_time_s']:.2f} s ({summary['realtime_factor']}x real time)",
     ]
+    perception = summary.get("perception")
+    if perception:
+        adopted = perception.get("adopted")
+        chose = (
+            f"adopted case {adopted['case_id']} at t={adopted['t']:.2f} s "
+            f"(distance {adopted['distance']})"
+            if adopted
+            else "no case adopted"
+        )
+        lines.append(f"perception      {perception['answers']} answers; {chose}")
     typer.echo("\n".join(lines))
 
 
