@@ -15,7 +15,7 @@ import pytest
 from PIL import Image
 
 from services.vlm_rag.cases import (
-    TABLE_I,
+    LAYOUTS,
     CaseDatabase,
     CaseError,
     CaseUpdate,
@@ -30,6 +30,7 @@ from services.vlm_rag.images import ImageError, decode_image
 from services.vlm_rag.motion import mark_motion, match
 from services.vlm_rag.retrieval import RetrievalRules, decide
 from services.vlm_rag.scene import Scene, SceneObstacle, count_word, describe, describe_counts
+from shared.params import TABLE_I
 
 # ------------------------------------------------------------------------------ the scene
 
@@ -62,9 +63,10 @@ def test_shipped_database_is_table_one_in_the_template() -> None:
     db = CaseDatabase.load(default_cases_path())
     assert db.ids == ["I", "II", "III", "IV", "V", "VI"]
     assert db == default_database()  # the data file is what the code documents
-    for cid, (_, params, layout, source) in TABLE_I.items():
+    for cid, (_, layout, source) in LAYOUTS.items():
         case = db.get(cid)
-        assert case.params == params and case.layout == layout and case.layout_source == source
+        assert case.layout == layout and case.layout_source == source
+        assert case.params.model_dump() == TABLE_I[cid].to_dict()
         for text in case.descriptions:
             counts = parse_description(text)
             assert counts is not None and layout.admits(*counts), text

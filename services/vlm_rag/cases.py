@@ -34,6 +34,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from services.vlm_rag.scene import DESCRIPTION_VERSION, Scene, count_word, describe_counts
+from shared.params import TABLE_I
 
 CASE_ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 # the largest count a stored layout spells out (V and VI say "3 or more")
@@ -102,14 +103,16 @@ class Layout(BaseModel):
         return self.admits(scene.tall, scene.short, scene.moving)
 
     def combinations(self) -> list[tuple[int, int, int]]:
-        """Every ``(tall, short, moving)`` this layout spells out, for its descriptions."""
+        """Every ``(tall, short, moving)`` this layout spells out, for its descriptions. In a
+        layout with motion the movers are short obstacles (CASES.md: racks stand still), so
+        1 to ``short`` of them move."""
         out = []
         for t in range(self.tall[0], self.tall[1] + 1):
             for s in range(self.short[0], self.short[1] + 1):
                 if self.moving == "none":
                     out.append((t, s, 0))
                 else:
-                    out.extend((t, s, mv) for mv in range(1, t + s + 1))
+                    out.extend((t, s, mv) for mv in range(1, s + 1))
         return out
 
 
@@ -313,61 +316,50 @@ def default_cases_path() -> Path:
     return Path(__file__).resolve().parent / "data" / "cases.json"
 
 
-# Table I (CASES.md) and the layouts of CASES.md; IV-VI are this project's reading
-TABLE_I: dict[str, tuple[str, Params, Layout, Literal["paper", "project"]]] = {
-    "I": (
-        "one tall and one short obstacle",
-        Params(m=1.0, k=5.0, d=2.5, f_coeff=0.68),
-        Layout(tall=(1, 1), short=(1, 1)),
-        "paper",
-    ),
-    "II": (
-        "two tall obstacles and one short",
-        Params(m=1.5, k=3.0, d=3.5, f_coeff=0.35),
-        Layout(tall=(2, 2), short=(1, 1)),
-        "paper",
-    ),
+# The layouts of CASES.md (IV-VI are this project's reading), with a title and where each
+# layout comes from; the parameters are the project's one Table I (shared/params.py)
+LAYOUTS: dict[str, tuple[str, Layout, Literal["paper", "project"]]] = {
+    "I": ("one tall and one short obstacle", Layout(tall=(1, 1), short=(1, 1)), "paper"),
+    "II": ("two tall obstacles and one short", Layout(tall=(2, 2), short=(1, 1)), "paper"),
     "III": (
         "one tall obstacle and two short, static",
-        Params(m=1.2, k=3.5, d=3.0, f_coeff=0.45),
         Layout(tall=(1, 1), short=(2, 2)),
         "paper",
     ),
     "IV": (
         "case III's layout with a moving short obstacle",
-        Params(m=1.3, k=3.4, d=3.6, f_coeff=0.45),
         Layout(tall=(1, 1), short=(2, 2), moving="some"),
         "project",
     ),
     "V": (
         "three or more tall obstacles leaving narrow passages, at most one short",
-        Params(m=1.4, k=3.3, d=3.7, f_coeff=0.15),
         Layout(tall=(3, MAX_STORED_COUNT), short=(0, 1)),
         "project",
     ),
     "VI": (
         "at most one tall obstacle and three or more short",
-        Params(m=1.2, k=3.8, d=4.0, f_coeff=0.65),
         Layout(tall=(0, 1), short=(3, MAX_STORED_COUNT)),
         "project",
     ),
 }
 
 
+def table_i_params(case_id: str) -> Params:
+    """Table I's row ``case_id`` (``shared.params.TABLE_I``) as the database's ``Params``."""
+    row = TABLE_I[case_id]
+    return Params(m=row.m, k=row.k, d=row.d, f_coeff=row.f_coeff)
+
+
 def default_database() -> CaseDatabase:
     """The database the project ships, built from Table I and the template."""
     cases = []
-    for cid, (title, params, layout, source) in TABLE_I.items():
+    for cid, (title, layout, source) in LAYOUTS.items():
         descriptions = template_descriptions(layout)
-        if cid == "IV":  # the paper's dynamic case III moves one short box
-            descriptions = [
-                d for d in descriptions if parse_description(d) in {(1, 2, 1), (1, 2, 2)}
-            ]
         cases.append(
             Case(
                 id=cid,
                 title=title,
-                params=params,
+                params=table_i_params(cid),
                 layout=layout,
                 layout_source=source,
                 descriptions=descriptions,
