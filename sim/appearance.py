@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 from PIL import Image
 
+from shared.files import atomic_write
 from sim._quiet import import_pybullet
 
 p = import_pybullet()
@@ -399,16 +400,8 @@ def texture_path(spec: TextureSpec, cache_dir: Path | None = None) -> Path:
     path = folder / spec.filename
     if path.exists():
         return path
-    folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tex-", suffix=".png")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            Image.fromarray(texture_image(spec)).save(fh, format="PNG")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    image = Image.fromarray(texture_image(spec))
+    atomic_write(path, lambda fh: image.save(fh, format="PNG"))
     logger.debug("wrote texture %s", path)
     return path
 

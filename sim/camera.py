@@ -36,7 +36,6 @@ import io
 import logging
 import math
 import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +46,7 @@ from numpy.typing import NDArray
 from PIL import Image
 
 from shared.camera_model import CameraCalibration
+from shared.files import atomic_write
 from sim._quiet import import_pybullet
 from sim.appearance import DEFAULT_LIGHT_COLOR, DEFAULT_LIGHT_DIRECTION, Appearance
 
@@ -270,18 +270,4 @@ def save_png(image: ImageU8, path: str | os.PathLike[str]) -> Path:
     A reader never sees a half-written file. Returns the path written.
     """
     data = encode_png(image)
-    target = Path(path)
-    folder = target.parent
-    folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return target
+    return atomic_write(path, lambda fh: fh.write(data))

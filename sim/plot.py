@@ -22,7 +22,6 @@ PNGs are written to ``<out>.tmp`` and moved into place with ``os.replace``.
 from __future__ import annotations
 
 import logging
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -35,6 +34,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Patch, Polygon, Rectangle
 from numpy.typing import NDArray
 
+from shared.files import atomic_write
 from shared.geometry import rot2
 from sim.record import RunLog
 
@@ -58,14 +58,9 @@ WALL_COLOR = "0.25"
 
 def _save(fig: Figure, out_png: str | Path) -> Path:
     """Write ``fig`` as PNG to ``out_png`` atomically and drop the figure's artists."""
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
     try:
-        fig.savefig(tmp, format="png", dpi=DPI)
-        os.replace(tmp, out)
+        out = atomic_write(out_png, lambda fh: fig.savefig(fh, format="png", dpi=DPI))
     finally:
-        tmp.unlink(missing_ok=True)
         fig.clear()
     logger.info("figure written: %s", out)
     return out

@@ -26,7 +26,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import tempfile
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Literal
@@ -34,6 +33,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from services.vlm_rag.scene import DESCRIPTION_VERSION, Scene, count_word, describe_counts
+from shared.files import atomic_write
 from shared.params import TABLE_I
 
 CASE_ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
@@ -278,21 +278,8 @@ class CaseDatabase(BaseModel):
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write atomically: a temporary file beside ``path``, flushed, then renamed over it."""
-        p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
         text = json.dumps(self.model_dump(mode="json"), indent=1, ensure_ascii=False) + "\n"
-        fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=p.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(text)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.chmod(tmp, 0o644)  # mkstemp makes it 0600
-            os.replace(tmp, p)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return p
+        return atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
 
 
 def _first_error(exc: ValueError) -> str:

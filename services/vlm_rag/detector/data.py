@@ -27,7 +27,6 @@ import logging
 import math
 import multiprocessing as mp
 import os
-import tempfile
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -35,6 +34,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from shared.files import atomic_write
 
 logger = logging.getLogger(__name__)
 
@@ -254,12 +255,8 @@ def build_dataset(
         ),
     )
     if use_cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-        os.close(fd)
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **asdict_ds(ds))  # type: ignore[arg-type]  # numpy stub: kwargs arrays
-        os.replace(tmp, path)
+        arrays = asdict_ds(ds)
+        atomic_write(path, lambda fh: np.savez(fh, **arrays))  # type: ignore[arg-type]
         logger.info("cached %d frames in %s", len(ds), path)
     return ds
 

@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -38,6 +36,7 @@ from services.vlm_rag.detector.data import (
     build_dataset,
 )
 from services.vlm_rag.detector.model import HEIGHT_SCALE, STRIDE_PX, DetectorNet, decode
+from shared.files import atomic_write
 
 logger = logging.getLogger(__name__)
 
@@ -214,18 +213,8 @@ def train(
 
 def save_weights(net: DetectorNet, path: Path, meta: dict[str, object]) -> None:
     """Write ``{"state_dict", "meta"}`` to ``path`` atomically (temp file, then os.replace)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save({"state_dict": state, "meta": _plain(meta)}, tmp)
-        os.chmod(tmp, 0o644)  # mkstemp makes it 0600; weights are for every user to read
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda fh: torch.save({"state_dict": state, "meta": _plain(meta)}, fh))
 
 
 def _plain(obj: object) -> object:
