@@ -14,6 +14,7 @@ as the project's bus (express, no batching)."""
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import statistics
 import subprocess
@@ -77,7 +78,9 @@ def bare_ping_pong(endpoint: str, n: int, express: bool = True) -> list[float]:
     return out
 
 
-def agents_round_trip(endpoint: str) -> tuple[list[float], dict[str, object]]:
+def agents_round_trip(endpoint: str, pin: bool = False) -> tuple[list[float], dict[str, object]]:
+    """The world's per-tick round trips [s] through both agent processes. ``pin``: the robot
+    agent alone on CPU 1; the drone agent and this process (the world) on CPU 0."""
     from shared.bus import Bus, bus_config
     from shared.keys import Keys
     from sim.launcher import Stack, StackSpec
@@ -87,8 +90,12 @@ def agents_round_trip(endpoint: str) -> tuple[list[float], dict[str, object]]:
     spec = StackSpec(scenario="case4", params="IV", endpoint=endpoint)
     trips: list[float] = []
     with Stack(spec) as stack:
-        stack.start("drone")
-        stack.start("robot")
+        drone = stack.start("drone")
+        robot = stack.start("robot")
+        if pin:
+            os.sched_setaffinity(robot.pid, {1})
+            os.sched_setaffinity(drone.pid, {0})
+            os.sched_setaffinity(0, {0})
         keys = Keys()
         with Bus(bus_config("client", [endpoint], None, None), keys, "world") as bus:
             node = WorldNode(bus, keys, load_scenario("case4"), WorldNodeConfig())
@@ -112,6 +119,11 @@ def main() -> None:
         action="store_true",
         help="Only the bare ping-pong, with and without express publishers.",
     )
+    ap.add_argument(
+        "--pin",
+        action="store_true",
+        help="Pin the robot agent to CPU 1, the drone agent and the world to CPU 0.",
+    )
     args = ap.parse_args()
     if args.compare_express:
         from sim.launcher import Stack, StackSpec
@@ -134,7 +146,7 @@ def main() -> None:
         stack.start("router")
         time.sleep(0.5)
         bare = bare_ping_pong(spec.endpoint, args.pings)
-        trips, summary = agents_round_trip(spec.endpoint)
+        trips, summary = agents_round_trip(spec.endpoint, args.pin)
     print(f"machine: {platform.platform()}, python {platform.python_version()}")
     print("| round trip | n | p50 us | p99 us |")
     print("|---|---|---|---|")

@@ -131,6 +131,20 @@ def test_an_empty_floor_is_not_confident_and_falls_back(client: TestClient) -> N
     assert body["reason"]
 
 
+def test_stored_descriptions_of_different_cases_are_far_enough_apart(client: TestClient) -> None:
+    """The confidence rules rest on this: a scene whose description is stored lies at 0 from it
+    and at least the smallest gap between two cases' descriptions from any other case."""
+    perceiver = client.app.state.service.perceiver  # type: ignore[attr-defined]
+    entries = perceiver.db.entries()
+    vectors = perceiver.embedder.encode([text for _, text in entries])
+    gaps = np.linalg.norm(vectors[:, None] - vectors[None], axis=2)
+    other_case = np.array([[a[0] != b[0] for b in entries] for a in entries])
+    smallest = float(gaps[other_case].min())
+    assert smallest >= 0.028, smallest  # 0.029, case II's description against case III's
+    rules = perceiver.rules
+    assert smallest > rules.max_distance and smallest > rules.min_margin
+
+
 # ------------------------------------------------------------------------ bad input
 
 

@@ -28,7 +28,8 @@ from services.vlm_rag.scene import Scene
 @dataclass(frozen=True)
 class RetrievalRules:
     # the largest L2 distance to the nearest stored description that still counts as a match;
-    # a description in the template lies at ~0 from its stored twin and >= 0.03 from any other
+    # a description in the template lies at ~0 from its stored twin, and stored descriptions of
+    # different cases lie 0.029 or more apart (tests/test_service.py measures it)
     max_distance: float = 0.02
     # the nearest description of another case must be at least this much farther [L2]
     min_margin: float = 0.01

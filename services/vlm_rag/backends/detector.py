@@ -41,7 +41,8 @@ logger = logging.getLogger(__name__)
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "detector.pt"
 # heatmap score a detection needs [0-1], per test-time augmentation (chosen on held-out seeds)
 DEFAULT_SCORE_THRESHOLD = {"flip4": 0.3, "none": 0.4}
-TTA_MODES = ("flip4", "none")
+# the modes of services.vlm_rag.detector.model.predict (not imported here: it imports torch)
+TTA_MODES = tuple(DEFAULT_SCORE_THRESHOLD)
 # the frame size the weights were trained on (width, height) [px]
 FRAME_SIZE = (640, 480)
 
@@ -113,26 +114,14 @@ class DetectorBackend:
         import torch
 
         from services.vlm_rag.detector.data import downsample
-        from services.vlm_rag.detector.model import decode
+        from services.vlm_rag.detector.model import decode, predict
 
         if self._net is None:
             self.load()
         small = downsample(frame)
         x = torch.from_numpy(small).permute(2, 0, 1)[None].float().div_(255.0)
         with torch.inference_mode():
-            if self.tta == "flip4":
-                # the frame and its mirror images (the principal point is the image centre, so
-                # a mirrored frame is a frame of the mirrored world, as in training), one batch
-                flips: tuple[tuple[int, ...], ...] = ((), (-1,), (-2,), (-1, -2))
-                batch = torch.cat([x.flip(d) if d else x for d in flips])
-                outs = self._net(batch)
-                heat = torch.stack(
-                    [outs[i, :2].flip(d) if d else outs[i, :2] for i, d in enumerate(flips)]
-                ).mean(0)
-                out = outs[0].clone()
-                out[:2] = heat  # offsets and heights from the frame as it is
-            else:
-                out = self._net(x)[0]
+            out = predict(self._net, x, self.tta)[0]
         dets = decode(out, self.score_threshold)
         if not dets:
             return []

@@ -102,6 +102,34 @@ class Detection:
     height_m: float
 
 
+# test-time augmentation modes of :func:`predict`
+TTA_MODES: tuple[str, ...] = ("flip4", "none")
+_FLIPS: tuple[tuple[int, ...], ...] = ((), (-1,), (-2,), (-1, -2))
+
+
+def predict(net: DetectorNet, x: torch.Tensor, tta: str = "flip4") -> torch.Tensor:
+    """The output maps (B, 5, H, W) of inputs ``x`` (B, 3, 240, 320).
+
+    ``flip4`` also runs each input's three mirror images (the principal point is the image
+    centre, so a mirrored frame is a frame of the mirrored world, as in training), all in one
+    batch, and averages the four heatmaps' logits; offsets and heights come from the input as it
+    is. ``none`` is one plain pass.
+    """
+    if tta == "none":
+        out: torch.Tensor = net(x)
+        return out
+    if tta != "flip4":
+        raise ValueError(f"tta must be one of {', '.join(TTA_MODES)}, got {tta!r}")
+    b = x.shape[0]
+    outs = net(torch.cat([x.flip(d) if d else x for d in _FLIPS]))
+    heat = torch.stack(
+        [outs[i * b : (i + 1) * b, :2].flip(d) if d else outs[:b, :2] for i, d in enumerate(_FLIPS)]
+    ).mean(0)
+    merged: torch.Tensor = outs[:b].clone()
+    merged[:, :2] = heat
+    return merged
+
+
 def decode(
     out: torch.Tensor,
     score_threshold: float = 0.4,

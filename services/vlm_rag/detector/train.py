@@ -35,7 +35,13 @@ from services.vlm_rag.detector.data import (
     Dataset,
     build_dataset,
 )
-from services.vlm_rag.detector.model import HEIGHT_SCALE, STRIDE_PX, DetectorNet, decode
+from services.vlm_rag.detector.model import (
+    HEIGHT_SCALE,
+    STRIDE_PX,
+    DetectorNet,
+    decode,
+    predict,
+)
 from shared.files import atomic_write
 
 logger = logging.getLogger(__name__)
@@ -243,6 +249,7 @@ def evaluate_dataset(
     score_threshold: float = 0.4,
     match_m: float = 0.5,
     calibration: object | None = None,
+    tta: str = "none",
 ) -> dict[str, dict[str, float]]:
     """Per lighting: per-kind precision and recall (a detection matches an unclaimed obstacle of
     its kind within ``match_m`` on the floor), exact count accuracy, mean floor error [m]."""
@@ -252,7 +259,7 @@ def evaluate_dataset(
     cal = calibration if isinstance(calibration, CameraCalibration) else CameraCalibration()
     stats: dict[str, dict[str, float]] = {}
     with torch.inference_mode():
-        outs = [net(to_input(ds.images[i : i + 64])) for i in range(0, len(ds), 64)]
+        outs = [predict(net, to_input(ds.images[i : i + 64]), tta) for i in range(0, len(ds), 64)]
     out_all = torch.cat(outs)
     for light, flag in (("good", 0), ("poor", 1)):
         sel = np.nonzero(ds.poor == flag)[0]
