@@ -1,7 +1,7 @@
 """Bus overhead: the pose-to-command round trip through the agents, against a bare
 zenoh-python ping-pong through the same router, side by side in one run.
 
-    .venv/bin/python bench/bus_latency.py [--pings 2000]
+    .venv/bin/python bench/bus_latency.py [--pings 1000] [--rounds 3] [--pin]
 
 The round trip is what the world waits for each lockstep tick: from the moment the
 tick's messages start to go out (the drone's and the robot's poses, the lidar scan on
@@ -113,7 +113,13 @@ def agents_round_trip(endpoint: str, pin: bool = False) -> tuple[list[float], di
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--pings", type=int, default=2000)
+    ap.add_argument("--pings", type=int, default=1000, help="Bare round trips per round.")
+    ap.add_argument(
+        "--rounds",
+        type=int,
+        default=3,
+        help="Rounds of (bare ping-pong, one case4 run through the agents), pooled.",
+    )
     ap.add_argument(
         "--compare-express",
         action="store_true",
@@ -142,13 +148,27 @@ def main() -> None:
     from sim.launcher import Stack, StackSpec
 
     spec = StackSpec()
+    bare: list[float] = []
+    trips: list[float] = []
+    rows: list[tuple[float, float]] = []
+    summary: dict[str, object] = {}
     with Stack(spec) as stack:
         stack.start("router")
         time.sleep(0.5)
-        bare = bare_ping_pong(spec.endpoint, args.pings)
-        trips, summary = agents_round_trip(spec.endpoint, args.pin)
+        # alternate the two, so that a slow spell of the machine falls on both alike
+        for _ in range(args.rounds):
+            b = bare_ping_pong(spec.endpoint, args.pings)
+            a, summary = agents_round_trip(spec.endpoint, args.pin)
+            rows.append((pct(b, 0.5), pct(a, 0.5)))
+            bare += b
+            trips += a
     print(f"machine: {platform.platform()}, python {platform.python_version()}")
-    print("| round trip | n | p50 us | p99 us |")
+    for i, (b50, a50) in enumerate(rows, 1):
+        print(
+            f"round {i}: bare p50 {b50 * 1e6:.0f} us, agents p50 {a50 * 1e6:.0f} us, "
+            f"ratio {a50 / b50:.2f}x"
+        )
+    print("| round trip (all rounds) | n | p50 us | p99 us |")
     print("|---|---|---|---|")
     print(
         f"| bare zenoh ping-pong (200 B) | {len(bare)} | {pct(bare, 0.5) * 1e6:.0f} | "
@@ -159,7 +179,7 @@ def main() -> None:
         f"{pct(trips, 0.5) * 1e6:.0f} | {pct(trips, 0.99) * 1e6:.0f} |"
     )
     print(
-        f"ratio of p50s: {pct(trips, 0.5) / pct(bare, 0.5):.2f}x; run success "
+        f"ratio of p50s: {pct(trips, 0.5) / pct(bare, 0.5):.2f}x; last run success "
         f"{summary.get('success')}, mean trip {statistics.mean(trips) * 1e6:.0f} us"
     )
 

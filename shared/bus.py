@@ -52,7 +52,7 @@ import zenoh
 from pydantic import BaseModel
 
 from shared.keys import Keys
-from shared.messages import Decoder, encode
+from shared.messages import Clock, Decoder, LidarScan, ObstaclePoses, Pose, WorldTick, encode
 
 logger = logging.getLogger(__name__)
 
@@ -428,6 +428,21 @@ class AliveSet:
             return self._cond.wait_for(lambda: not (names & self._present), timeout)
 
 
+@dataclass(frozen=True)
+class WorldInputs:
+    """What the world tells a process each tick, in holders fed from either of the world's two
+    ways of sending it: one key each (realtime, and before the first tick) or one
+    :class:`~shared.messages.WorldTick` (lockstep). A tick's parts are stored before its clock
+    is queued, so whoever wakes on the clock finds the rest in place."""
+
+    clock: MessageQueue[Clock]
+    drone_pose: Latest[Pose]
+    robot_pose: Latest[Pose]
+    # None unless asked for
+    scan: Latest[LidarScan] | None
+    obstacles: Latest[ObstaclePoses] | None
+
+
 class _ErrorLog:
     """Logs an exception from a callback at most once per key per period."""
 
@@ -538,6 +553,30 @@ class Bus:
         Keep it short and non-blocking; what it raises is logged, never passed to Zenoh.
         """
         self._subscribe(key, model, callback, f"callback {getattr(callback, '__name__', '?')}")
+
+    def world_inputs(self, *, scan: bool = False, obstacles: bool = False) -> WorldInputs:
+        """The clock and both poses (and the robot's scan and the movers, if asked), from the
+        world's own keys and from its lockstep ticks alike."""
+        keys = self.keys
+        inputs = WorldInputs(
+            clock=self.queue(keys.clock, Clock),
+            drone_pose=self.latest(keys.drone_pose, Pose),
+            robot_pose=self.latest(keys.robot_pose, Pose),
+            scan=self.latest(keys.robot_scan, LidarScan) if scan else None,
+            obstacles=self.latest(keys.obstacles, ObstaclePoses) if obstacles else None,
+        )
+
+        def unpack(tick: WorldTick) -> None:
+            inputs.drone_pose._put(tick.drone_pose)
+            inputs.robot_pose._put(tick.robot_pose)
+            if inputs.scan is not None and tick.scan is not None:
+                inputs.scan._put(tick.scan)
+            if inputs.obstacles is not None and tick.obstacles is not None:
+                inputs.obstacles._put(tick.obstacles)
+            inputs.clock._put(tick.clock)  # last: it wakes the reader
+
+        self._subscribe(keys.world_tick, WorldTick, unpack, "unpacking a world tick")
+        return inputs
 
     def token(self, role: str, ident: str = "1") -> None:
         """Declare this process alive as ``role/ident`` until the bus closes."""

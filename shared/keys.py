@@ -10,7 +10,7 @@ Layout, all under ``swarmvlm/<fleet>/`` so two fleets never hear each other:
 
     drone/<drone_id>/{pose,setpoint,plan}
     robot/<robot_id>/{pose,cmd,scan}
-    world/{clock,tall_map,scenario,outcome}
+    world/{clock,tick,tall_map,scenario,outcome}
     camera/{frame,ack}
     perception/ack
     params/{active,operator,perception}
@@ -104,6 +104,11 @@ class Keys:
     def clock(self) -> str:
         """``Clock`` of the world."""
         return f"{self.prefix}/world/clock"
+
+    @property
+    def world_tick(self) -> str:
+        """``WorldTick`` of the world in lockstep: poses, scan, movers and clock in one."""
+        return f"{self.prefix}/world/tick"
 
     @property
     def tall_map(self) -> str:

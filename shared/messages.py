@@ -101,7 +101,8 @@ class DronePlan(Message):
     velocity: Vec3
     # the robot's position (2,) [m; world frame] as the planner last saw it, None if unknown
     robot_position: Vec2 | None
-    # the planner's preview of its path, (x, y) [m; world frame]; may be empty
+    # the path the drone will fly, (x, y) [m; world frame], written out; empty when it is
+    # given by reference to a preview (``preview_id``), and may be empty otherwise
     path: list[Vec2]
     at_goal: bool
     # the drone is held back by its leash to the robot
@@ -110,6 +111,24 @@ class DronePlan(Message):
     holding: bool = False
     # why the plan is what it is, for people
     reason: str = ""
+    # The path by reference, so that a plan is a few hundred bytes rather than a few
+    # kilobytes at the control rate: the path is ``target``'s (x, y) followed by the points
+    # of preview ``preview_id`` from ``preview_start`` on. A preview (numbered upwards,
+    # a new one about once a second) is sent whole, in ``preview``, in the first plan
+    # that uses it; a receiver that has not seen it has no path for that plan.
+    preview_id: int | None = Field(default=None, ge=0)
+    preview_start: int = Field(default=0, ge=0)
+    preview: list[Vec2] | None = None
+
+    @model_validator(mode="after")
+    def _path_once(self) -> DronePlan:
+        if self.preview_id is not None and self.path:
+            raise ValueError("a plan gives its path written out or by preview_id, not both")
+        if self.preview is not None and self.preview_id is None:
+            raise ValueError("a preview needs its preview_id")
+        if self.preview is not None and self.preview_start > len(self.preview):
+            raise ValueError("preview_start is past the end of the preview")
+        return self
 
 
 class LinkInfo(Message):
@@ -393,6 +412,32 @@ class ObstaclePoses(Message):
     positions: dict[str, tuple[float, float]]
 
 
+class WorldTick(Message):
+    """A lockstep tick in one message: what the world would otherwise send as the two poses,
+    the scan (on scan ticks), the movers (if any) and the clock.
+
+    One message a tick instead of five is one delivery per subscriber instead of up to five,
+    which on a loaded machine is most of the bus's cost (``bench/bus_latency.py``). Realtime
+    runs, like the vehicles in the field, send each on its own key.
+    """
+
+    clock: Clock
+    drone_pose: Pose
+    robot_pose: Pose
+    scan: LidarScan | None = None
+    obstacles: ObstaclePoses | None = None
+
+    @model_validator(mode="after")
+    def _one_tick(self) -> WorldTick:
+        ticks = {self.clock.tick, self.drone_pose.tick, self.robot_pose.tick}
+        ticks |= {m.tick for m in (self.scan, self.obstacles) if m is not None}
+        if ticks != {self.clock.tick}:
+            raise ValueError(f"a world tick's parts must carry its tick {self.clock.tick}")
+        if self.clock.scan != (self.scan is not None):
+            raise ValueError("a world tick carries a scan exactly when its clock says so")
+        return self
+
+
 class RunOutcome(Message):
     """The run's summary, published by the world when a run ends."""
 
@@ -436,6 +481,19 @@ def at_or_after_tick(tick: int) -> Callable[[Any], bool]:
         return t is not None and t >= tick
 
     return match
+
+
+def vec2(a: Any) -> Vec2:
+    """(x, y) of a numpy array or sequence as plain floats (a model validates those several
+    times faster than numpy scalars)."""
+    x, y = (float(v) for v in a[:2])
+    return (x, y)
+
+
+def vec3(a: Any) -> Vec3:
+    """(x, y, z) of a numpy array or sequence as plain floats."""
+    x, y, z = (float(v) for v in a[:3])
+    return (x, y, z)
 
 
 def encode(msg: BaseModel) -> bytes:

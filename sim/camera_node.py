@@ -24,7 +24,7 @@ import numpy as np
 
 from shared.bus import Bus
 from shared.keys import Keys
-from shared.messages import Ack, CameraFrame, Clock, ObstaclePoses, Pose, ScenarioInfo, at_tick
+from shared.messages import Ack, CameraFrame, ScenarioInfo, at_tick
 from shared.runtime import Timing
 from sim._quiet import import_pybullet
 from sim.camera import encode_jpeg, encode_png
@@ -52,10 +52,14 @@ class CameraNode:
     def __init__(self, bus: Bus, keys: Keys, cfg: CameraNodeConfig) -> None:
         self.bus, self.keys, self.cfg = bus, keys, cfg
         self.scenario_msg = bus.latest(keys.scenario, ScenarioInfo)
-        self.drone = bus.latest(keys.drone_pose, Pose)
-        self.robot = bus.latest(keys.robot_pose, Pose)
-        self.movers = bus.latest(keys.obstacles, ObstaclePoses)
-        self.clock = bus.queue(keys.clock, Clock)
+        world = bus.world_inputs(obstacles=True)
+        assert world.obstacles is not None
+        self.drone, self.robot, self.movers, self.clock = (
+            world.drone_pose,
+            world.robot_pose,
+            world.obstacles,
+            world.clock,
+        )
         self.world: Any = None
         self._render_thread: threading.Thread | None = None
         self.frames = 0

@@ -45,6 +45,7 @@ from shared.messages import (
     RunOutcome,
     ScenarioInfo,
     TallMap,
+    WorldTick,
     at_or_after_tick,
     drop_counts,
 )
@@ -164,51 +165,61 @@ class WorldNode:
             self.bus.publish(key, msg)
 
     def _publish_state(self, tick: int | None, scan_due: bool, frame_due: bool) -> None:
-        """Everything the agents need for a tick, built first and then sent in one burst
-        (poses, scan, movers, and the clock last), so they arrive close together."""
+        """Everything the agents need for a tick: in lockstep one ``WorldTick``; in realtime
+        the poses, the scan, the movers and the clock (last) on their own keys, in one burst."""
         w, t = self.world, self.world.t
-        out = self._pose_messages(tick)
+        ds, rs = w.drone_state(), w.robot_state()
+        drone_pose = _pose(t, tick, ds.pos_w, ds.vel_w, ds.yaw)
+        robot_pose = _pose(t, tick, rs.pos_w, rs.vel_w, rs.yaw, rs.yaw_rate)
+        scan: LidarScan | None = None
         if scan_due:
             sc = w.scan()
-            out.append(
-                (
-                    self.keys.robot_scan,
-                    LidarScan(
-                        t=t,
-                        tick=tick,
-                        origin=(float(sc.origin_w[0]), float(sc.origin_w[1])),
-                        yaw=sc.yaw,
-                        angles=[float(x) for x in sc.angles],
-                        ranges=[float(x) for x in sc.ranges],
-                        max_range=sc.max_range,
-                    ),
-                )
+            scan = LidarScan(
+                t=t,
+                tick=tick,
+                origin=(float(sc.origin_w[0]), float(sc.origin_w[1])),
+                yaw=sc.yaw,
+                angles=sc.angles.tolist(),
+                ranges=sc.ranges.tolist(),
+                max_range=sc.max_range,
             )
+        movers: ObstaclePoses | None = None
         if w.movers:
-            out.append(
-                (
-                    self.keys.obstacles,
-                    ObstaclePoses(
-                        t=t,
-                        tick=tick,
-                        positions={n: (float(c[0]), float(c[1])) for n, c in w.mover_positions()},
-                    ),
-                )
+            movers = ObstaclePoses(
+                t=t,
+                tick=tick,
+                positions={n: (float(c[0]), float(c[1])) for n, c in w.mover_positions()},
             )
-        out.append(
-            (
-                self.keys.clock,
-                Clock(
-                    tick=tick if tick is not None else w.tick_count,
-                    t=t,
-                    dt=w.dt_control,
-                    scan=scan_due,
-                    frame=frame_due,
-                    timing=self.cfg.timing,
-                ),
-            )
+        clock = Clock(
+            tick=tick if tick is not None else w.tick_count,
+            t=t,
+            dt=w.dt_control,
+            scan=scan_due,
+            frame=frame_due,
+            timing=self.cfg.timing,
         )
         self.burst_t0 = time.perf_counter()
+        if tick is not None:
+            self.bus.publish(
+                self.keys.world_tick,
+                WorldTick(
+                    clock=clock,
+                    drone_pose=drone_pose,
+                    robot_pose=robot_pose,
+                    scan=scan,
+                    obstacles=movers,
+                ),
+            )
+            return
+        out: list[tuple[str, Any]] = [
+            (self.keys.drone_pose, drone_pose),
+            (self.keys.robot_pose, robot_pose),
+        ]
+        if scan is not None:
+            out.append((self.keys.robot_scan, scan))
+        if movers is not None:
+            out.append((self.keys.obstacles, movers))
+        out.append((self.keys.clock, clock))
         for key, msg in out:
             self.bus.publish(key, msg)
 

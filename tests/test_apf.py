@@ -342,6 +342,53 @@ def test_drone_agent_keeps_its_target_within_max_lead_of_a_held_drone() -> None:
     assert lead > cfg.max_lead  # the lead limit, not the leash, held it (leash is 1.5 m)
 
 
+def test_a_plan_path_by_reference_comes_back_exactly() -> None:
+    """The drone sends its path by reference to a preview, the preview itself once; through
+    the wire (encode, decode) the robot's side rebuilds every tick's path bit for bit, the
+    holds written out included, and a plan whose preview never came has no path."""
+    from agents.drone.node import plan_path_fields
+    from agents.robot.node import Previews
+    from shared.messages import Decoder, DronePlan, encode
+
+    cfg = DroneAgentConfig(apf=husky_cfg())
+    obs = [tall_cylinder("c", 0.0, 0.3, 0.4)]
+    start = np.array([-3.0, 0.0, 1.0])
+    agent = DroneAgent(cfg, ARENA, obs, np.array([3.0, 0.0]), start)
+    decode = Decoder(DronePlan, "test/plan")
+    previews, late = Previews(), Previews()
+    sent, pos, with_preview = -1, start.copy(), 0
+    for i in range(int(6.0 / DT)):
+        holding = 100 <= i < 110
+        step = agent.hold(pos) if holding else agent.tick(i * DT, pos, pos[:2])
+        fields, sent = plan_path_fields(agent, step.path_w, holding, sent)
+        with_preview += "preview" in fields
+        plan = DronePlan(
+            t=i * DT,
+            tick=i,
+            target=tuple(float(v) for v in step.target_w),
+            velocity=(0.0, 0.0, 0.0),
+            robot_position=None,
+            at_goal=False,
+            leashed=False,
+            holding=holding,
+            **fields,
+        )
+        got = decode(encode(plan))
+        assert got is not None
+        previews.take(got)
+        route = previews.route(got)
+        assert route is not None
+        np.testing.assert_array_equal(route, step.path_w)
+        if i >= 60:  # joined after the first preview: no path until the next one
+            late.take(got)
+            if i < 96:
+                assert late.route(got) is None or holding
+        pos = step.target_w.copy()
+    # about one preview a second, sent once each
+    assert with_preview == 6
+    assert len(encode(plan)) < 400
+
+
 # --- regressions of defects found in review (fixed) ---------------------------------------
 
 

@@ -31,7 +31,7 @@ from shared.bus import (
     zenoh_config,
 )
 from shared.keys import Keys
-from shared.messages import Ack, Pose, drop_counts
+from shared.messages import Ack, Clock, LidarScan, ObstaclePoses, Pose, WorldTick, drop_counts
 
 ROOT = Path(__file__).resolve().parents[1]
 # every bounded wait in this file [s]
@@ -164,6 +164,49 @@ def test_queue_preserves_order(router: str, keys: Keys) -> None:
         assert ticks == list(range(50))
         assert queue.get(timeout=0.05) is None
         assert queue.dropped == 0
+
+
+def test_world_inputs_hold_a_lockstep_tick_before_its_clock(router: str, keys: Keys) -> None:
+    """One WorldTick fills the pose, scan and mover holders, and its clock is queued last, so
+    a reader woken by the clock finds the rest of its tick in place; the per-key route still
+    feeds the same holders."""
+    with Bus(_client(router), keys, "sub") as sub, Bus(_client(router), keys, "pub") as pub:
+        world = sub.world_inputs(scan=True, obstacles=True)
+        assert world.scan is not None and world.obstacles is not None
+        seen: list[tuple[int | None, int | None, int | None]] = []
+
+        def on_clock() -> None:
+            clk = world.clock.get(timeout=WAIT_S)
+            assert clk is not None
+            p, s_ = world.robot_pose.get(), world.scan.get()
+            seen.append((clk.tick, p.tick if p else None, s_.tick if s_ else None))
+
+        def tick(n: int) -> WorldTick:
+            clock = Clock(tick=n, t=n / 48, dt=1 / 48, scan=True, frame=False, timing="lockstep")
+            scan = LidarScan(
+                t=n / 48, tick=n, origin=(0, 0), yaw=0, angles=[0.0], ranges=[1.0], max_range=8
+            )
+            movers = ObstaclePoses(t=n / 48, tick=n, positions={"box": (1.0, 2.0)})
+            return WorldTick(
+                clock=clock, drone_pose=_pose(n), robot_pose=_pose(n), scan=scan, obstacles=movers
+            )
+
+        deadline = time.monotonic() + WAIT_S
+        while world.clock.get(timeout=0.05) is None:  # until the route exists
+            assert time.monotonic() < deadline, "no route within the wait"
+            pub.publish(keys.world_tick, tick(0))
+        time.sleep(0.3)  # let the warm-up ticks still in flight land
+        world.clock.drain()
+        for n in range(1, 21):
+            pub.publish(keys.world_tick, tick(n))
+            on_clock()
+        assert seen == [(n, n, n) for n in range(1, 21)]
+        assert world.drone_pose.get() == _pose(20)
+        got_movers = world.obstacles.get()
+        assert got_movers is not None and got_movers.tick == 20
+        # realtime: the same holders, fed key by key
+        got = _until(pub, keys.robot_pose, world.robot_pose, tick=77)
+        assert got == _pose(77)
 
 
 def test_malformed_bytes_are_dropped_and_counted(router: str, keys: Keys) -> None:

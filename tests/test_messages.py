@@ -33,6 +33,26 @@ SHORT = msgs.ObstacleInfo(
     name="box_a", kind="short", shape="cylinder", center=(2.0, 0.3), size=(0.4, 0.4), height=0.4
 )
 POSE = msgs.Pose(t=1.25, tick=60, position=(0.1, 0.2, 1.0), velocity=(0.5, 0.0, 0.0), yaw=0.3)
+SCAN = msgs.LidarScan(
+    t=1.25,
+    tick=60,
+    origin=(0.1, 0.2),
+    yaw=0.3,
+    angles=[-0.1, 0.0, 0.1],
+    ranges=[1.0, 2.5, 8.0],
+    max_range=8.0,
+)
+CLOCK = msgs.Clock(tick=60, t=1.25, dt=1 / 48, scan=True, frame=False, timing="lockstep")
+PLAN_FIELDS: dict[str, Any] = {
+    "t": 2.0,
+    "tick": 96,
+    "target": (4.0, 0.0, 1.0),
+    "velocity": (0.3, 0.1, 0.0),
+    "robot_position": (0.5, 0.0),
+    "path": [],
+    "at_goal": False,
+    "leashed": False,
+}
 
 EXAMPLES: list[BaseModel] = [
     POSE,
@@ -126,6 +146,16 @@ EXAMPLES: list[BaseModel] = [
     msgs.MissionCommand(action="estop", t=9.0),
     msgs.ObstaclePoses(t=3.0, tick=144, positions={"box_b": (1.1, -0.2)}),
     msgs.RunOutcome(t=30.0, summary={"success": True, "path_length_m": 4.2, "cases": ["I"]}),
+    # a plan that introduces preview 3, and one that refers to it
+    msgs.DronePlan(**PLAN_FIELDS, preview_id=3, preview=[(4.0, 0.0), (4.5, 0.1), (5.0, 0.2)]),
+    msgs.DronePlan(**PLAN_FIELDS, preview_id=3, preview_start=2),
+    msgs.WorldTick(clock=CLOCK, drone_pose=POSE, robot_pose=POSE, scan=SCAN),
+    msgs.WorldTick(
+        clock=CLOCK.model_copy(update={"scan": False}),
+        drone_pose=POSE,
+        robot_pose=POSE,
+        obstacles=msgs.ObstaclePoses(t=1.25, tick=60, positions={"box_b": (1.1, -0.2)}),
+    ),
 ]
 
 
@@ -268,6 +298,21 @@ def test_drop_warning_comes_back_after_the_period(
         (msgs.ArenaInfo, {"x_min": 1, "x_max": 0, "y_min": 0, "y_max": 1}),
         (msgs.Clock, {"tick": 0, "t": 0, "dt": 0, "scan": 0, "frame": 0, "timing": "lockstep"}),
         (msgs.Pose, {**POSE.model_dump(), "schema_version": 2}),
+        # a path both written out and by reference; a preview without its id; a start past it
+        (msgs.DronePlan, {**PLAN_FIELDS, "path": [(1, 0)], "preview_id": 0}),
+        (msgs.DronePlan, {**PLAN_FIELDS, "preview": [(1, 0)]}),
+        (msgs.DronePlan, {**PLAN_FIELDS, "preview_id": 0, "preview": [(1, 0)], "preview_start": 2}),
+        # a world tick whose parts are of another tick, or whose scan contradicts its clock
+        (
+            msgs.WorldTick,
+            {
+                "clock": CLOCK,
+                "drone_pose": POSE.model_copy(update={"tick": 59}),
+                "robot_pose": POSE,
+                "scan": SCAN,
+            },
+        ),
+        (msgs.WorldTick, {"clock": CLOCK, "drone_pose": POSE, "robot_pose": POSE}),
     ],
     ids=lambda v: v.__name__ if isinstance(v, type) else "",
 )

@@ -25,6 +25,7 @@ from shared.messages import (
     ParamsRequest,
     Pose,
     RunOutcome,
+    WorldTick,
 )
 from sim.launcher import Stack, StackSpec, run_stack
 from sim.runner import run_scenario
@@ -73,16 +74,20 @@ class Watcher:
     def __init__(self, endpoint: str) -> None:
         self.keys = Keys()
         self.bus = Bus(bus_config("client", [endpoint], None, None), self.keys, "test")
+        # a lockstep world sends each tick as one WorldTick, a realtime one key by key
+        self.ticks = self.bus.queue(self.keys.world_tick, WorldTick, maxsize=100000)
         self.clock = self.bus.latest(self.keys.clock, Clock)
         self.robot = self.bus.queue(self.keys.robot_pose, Pose, maxsize=100000)
         self.drone = self.bus.queue(self.keys.drone_pose, Pose, maxsize=100000)
         self.outcome = self.bus.latest(self.keys.outcome, RunOutcome)
         self.robot_log: list[Pose] = []
         self.drone_log: list[Pose] = []
+        self._t = -1.0
 
     def sim_time(self) -> float:
+        self.collect()
         c = self.clock.get()
-        return -1.0 if c is None else c.t
+        return max(self._t, -1.0 if c is None else c.t)
 
     def wait_sim_time(self, t: float, timeout: float = 120.0) -> None:
         deadline = time.monotonic() + timeout
@@ -91,6 +96,10 @@ class Watcher:
             time.sleep(0.02)
 
     def collect(self) -> None:
+        for tick in self.ticks.drain():
+            self.robot_log.append(tick.robot_pose)
+            self.drone_log.append(tick.drone_pose)
+            self._t = tick.clock.t
         self.robot_log += self.robot.drain()
         self.drone_log += self.drone.drain()
 
@@ -177,6 +186,7 @@ def test_garbage_on_every_key_crashes_nothing_and_is_counted(stack: Any) -> None
         keys.robot_cmd,
         keys.robot_scan,
         keys.clock,
+        keys.world_tick,
         keys.tall_map,
         keys.mission,
         keys.params_active,

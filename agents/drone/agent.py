@@ -54,6 +54,10 @@ class DroneAgent:
         self.planner = ApfPlanner(cfg.apf, arena, tall, goal_w, start_w)
         self._preview: FloatArray | None = None
         self._preview_t = -math.inf
+        # the preview in use counts up from 0 each time one is computed; the points already
+        # flown are dropped by moving ``preview_start`` along it, never by copying it
+        self.preview_id = -1
+        self.preview_start = 0
 
     def stopping_point(self, drone_pos_w: FloatArray, drone_vel_w: FloatArray) -> FloatArray:
         """Where the drone comes to rest braking at ``brake_decel`` from its velocity: the
@@ -93,9 +97,20 @@ class DroneAgent:
         if self._preview is None or t - self._preview_t >= cfg.preview_period_s:
             self._preview = self.planner.preview(cfg.preview_horizon_s, cfg.preview_dt_s)
             self._preview_t = t
+            self.preview_id += 1
+            self.preview_start = 0
         else:
             # drop the part already flown
-            d = np.linalg.norm(self._preview - step.target_w[:2], axis=1)
-            self._preview = self._preview[int(np.argmin(d)) :]
-        path = np.vstack([step.target_w[:2][None, :], self._preview])
-        return replace(step, path_w=path)
+            d = np.linalg.norm(self._preview[self.preview_start :] - step.target_w[:2], axis=1)
+            self.preview_start += int(np.argmin(d))
+        return replace(step, path_w=preview_path(step.target_w, self._preview, self.preview_start))
+
+    @property
+    def preview(self) -> FloatArray | None:
+        """The whole preview numbered ``preview_id`` (K, 2) [m; world], None before the first."""
+        return self._preview
+
+
+def preview_path(target_w: FloatArray, preview: FloatArray, start: int) -> FloatArray:
+    """A plan's path: the planner's target, then the preview from point ``start`` on (K, 2)."""
+    return np.vstack([np.asarray(target_w, dtype=float)[:2][None, :], preview[start:]])

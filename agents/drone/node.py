@@ -20,6 +20,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -29,7 +30,6 @@ from shared.bus import Bus
 from shared.geometry import Arena, Obstacle2D
 from shared.keys import Keys
 from shared.messages import (
-    Clock,
     DronePlan,
     DroneSetpoint,
     MissionCommand,
@@ -37,6 +37,7 @@ from shared.messages import (
     TallMap,
     at_tick,
     drop_counts,
+    vec3,
 )
 from shared.runtime import Timing, is_stale
 
@@ -66,19 +67,42 @@ def tall_from_map(msg: TallMap) -> tuple[Arena, list[Obstacle2D]]:
     return arena, tall
 
 
+def plan_path_fields(
+    agent: DroneAgent, path_w: np.ndarray, holding: bool, sent_preview_id: int
+) -> tuple[dict[str, Any], int]:
+    """A DronePlan's path fields, and the id of the newest preview sent so far: the path by
+    reference to the agent's preview while it flies (the preview itself in the first plan
+    that uses it), written out while it holds."""
+    preview = agent.preview
+    if holding or preview is None:
+        return {"path": [(float(x), float(y)) for x, y in path_w]}, sent_preview_id
+    fields: dict[str, Any] = {
+        "path": [],
+        "preview_id": agent.preview_id,
+        "preview_start": agent.preview_start,
+    }
+    if agent.preview_id != sent_preview_id:
+        fields["preview"] = preview.tolist()
+    return fields, agent.preview_id
+
+
 class DroneNode:
     def __init__(self, bus: Bus, keys: Keys, cfg: DroneNodeConfig) -> None:
         self.bus, self.keys, self.cfg = bus, keys, cfg
         self.alive = bus.alive()
         self.map = bus.latest(keys.tall_map, TallMap)
-        self.drone_pose = bus.latest(keys.drone_pose, Pose)
-        self.robot_pose = bus.latest(keys.robot_pose, Pose)
-        self.clock = bus.queue(keys.clock, Clock)
+        world = bus.world_inputs()
+        self.drone_pose, self.robot_pose, self.clock = (
+            world.drone_pose,
+            world.robot_pose,
+            world.clock,
+        )
         self.mission = bus.queue(keys.mission, MissionCommand)
         self.agent: DroneAgent | None = None
         self.estop = False
         self.aborted = False
         self._hold_at: np.ndarray | None = None
+        self._sent_preview_id = -1
         self.ticks = 0
 
     # ---------------------------------------------------------------- start-up
@@ -164,8 +188,8 @@ class DroneNode:
             DroneSetpoint(
                 t=t,
                 tick=tick,
-                position=tuple(plan.target_w),
-                velocity=tuple(plan.velocity_w),
+                position=vec3(plan.target_w),
+                velocity=vec3(plan.velocity_w),
                 yaw=0.0,
             ),
         )
@@ -174,17 +198,24 @@ class DroneNode:
             DronePlan(
                 t=t,
                 tick=tick,
-                target=tuple(plan.target_w),
-                velocity=tuple(plan.velocity_w),
+                target=vec3(plan.target_w),
+                velocity=vec3(plan.velocity_w),
                 robot_position=None if robot is None else (robot.position[0], robot.position[1]),
-                path=[(float(x), float(y)) for x, y in plan.path_w],
                 at_goal=plan.at_goal,
                 leashed=plan.leashed,
                 holding=holding,
                 reason=reason,
+                **self._path_fields(plan, holding),
             ),
         )
         self.ticks += 1
+
+    def _path_fields(self, plan: PlanStep, holding: bool) -> dict[str, Any]:
+        assert self.agent is not None
+        fields, self._sent_preview_id = plan_path_fields(
+            self.agent, plan.path_w, holding, self._sent_preview_id
+        )
+        return fields
 
     def _is_stale(self, msg_t: float, now_t: float, age: float | None) -> bool:
         return is_stale(self.cfg.timing, msg_t, now_t, age, self.cfg.stale_s)

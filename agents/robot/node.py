@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from agents.drone.agent import preview_path
 from agents.drone.node import tall_from_map
 from agents.robot.agent import RobotAgent, RobotAgentConfig, RobotCommand, Scan
 from agents.robot.params_policy import ParamsPolicy
@@ -30,17 +31,16 @@ from shared.bus import Bus
 from shared.keys import Keys
 from shared.messages import (
     ActiveParamsMsg,
-    Clock,
     DronePlan,
     LidarScan,
     LinkInfo,
     MissionCommand,
     ParamsRequest,
     PerceptionParams,
-    Pose,
     TallMap,
     at_tick,
     drop_counts,
+    vec2,
 )
 from shared.messages import RobotCommand as RobotCommandMsg
 from shared.params import ActiveParams, ImpedanceParams
@@ -76,16 +76,46 @@ def scan_from_msg(msg: LidarScan) -> Scan:
     )
 
 
+class Previews:
+    """The drone's recent path previews by id, to turn a plan's path by reference
+    (``DronePlan.preview_id``) back into points. Plans must be taken in the order sent."""
+
+    def __init__(self, keep: int = 4) -> None:
+        self.keep = keep
+        self._by_id: dict[int, np.ndarray] = {}
+
+    def take(self, plan: DronePlan) -> None:
+        if plan.preview is not None and plan.preview_id is not None:
+            self._by_id[plan.preview_id] = np.array(plan.preview, dtype=float).reshape(-1, 2)
+            while len(self._by_id) > self.keep:
+                del self._by_id[min(self._by_id)]
+
+    def route(self, plan: DronePlan | None) -> np.ndarray | None:
+        """The drone's path of ``plan`` (K, 2), None if it has none or its preview never came."""
+        if plan is None:
+            return None
+        if plan.preview_id is None:
+            return np.array(plan.path) if plan.path else None
+        preview = self._by_id.get(plan.preview_id)
+        if preview is None:
+            return None
+        return preview_path(np.array(plan.target), preview, plan.preview_start)
+
+
 class RobotNode:
     def __init__(self, bus: Bus, keys: Keys, cfg: RobotNodeConfig) -> None:
         self.bus, self.keys, self.cfg = bus, keys, cfg
         self.alive = bus.alive()
         self.map = bus.latest(keys.tall_map, TallMap)
-        self.pose = bus.latest(keys.robot_pose, Pose)
-        self.drone_pose = bus.latest(keys.drone_pose, Pose)
+        world = bus.world_inputs(scan=True)
+        assert world.scan is not None
+        self.pose, self.drone_pose, self.scan, self.clock = (
+            world.robot_pose,
+            world.drone_pose,
+            world.scan,
+            world.clock,
+        )
         self.plans = bus.queue(keys.drone_plan, DronePlan)
-        self.scan = bus.latest(keys.robot_scan, LidarScan)
-        self.clock = bus.queue(keys.clock, Clock)
         self.mission = bus.queue(keys.mission, MissionCommand)
         self.requests = bus.queue(keys.params_operator, ParamsRequest)
         self.perceived = bus.queue(keys.params_perception, PerceptionParams)
@@ -95,6 +125,7 @@ class RobotNode:
         self.aborted = False
         self._plans: dict[int, DronePlan] = {}
         self._latest_plan: DronePlan | None = None
+        self.previews = Previews()
         self._published_params: tuple[int, float] = (-1, -1e9)
         self._braking_reason = ""
         self.ticks = 0
@@ -171,12 +202,16 @@ class RobotNode:
         )
         self._published_params = (a.version, t)
 
+    def _take_plan(self, plan: DronePlan) -> None:
+        self._latest_plan = plan
+        self._latest_plan_rx = time.monotonic()
+        if plan.tick is not None:
+            self._plans[plan.tick] = plan
+        self.previews.take(plan)
+
     def _take_plans(self) -> None:
         for plan in self.plans.drain():
-            self._latest_plan = plan
-            self._latest_plan_rx = time.monotonic()
-            if plan.tick is not None:
-                self._plans[plan.tick] = plan
+            self._take_plan(plan)
         if len(self._plans) > 8:
             for k in sorted(self._plans)[:-8]:
                 del self._plans[k]
@@ -235,7 +270,7 @@ class RobotNode:
                 np.array(drone.position[:2]),
                 np.array(drone.velocity[:2]),
                 scan,
-                None if plan is None or not plan.path else np.array(plan.path),
+                self.previews.route(plan) if scan is not None else None,
             )
             mode = "track"
         if mode != self._braking_reason:
@@ -261,10 +296,7 @@ class RobotNode:
         while time.monotonic() < deadline:
             p = self.plans.get(timeout=0.05)
             if p is not None:
-                self._latest_plan = p
-                self._latest_plan_rx = time.monotonic()
-                if p.tick is not None:
-                    self._plans[p.tick] = p
+                self._take_plan(p)
                 if p.tick == tick:
                     return p
             if not self.alive.is_alive("drone", self.keys.drone_id):
@@ -280,25 +312,25 @@ class RobotNode:
             RobotCommandMsg(
                 t=t,
                 tick=tick,
-                v=cmd.v,
-                omega=cmd.omega,
-                wheel_left=cmd.wheel_left,
-                wheel_right=cmd.wheel_right,
-                x_ref=tuple(cmd.x_ref),
-                delta=tuple(cmd.delta),
-                dx=tuple(cmd.dx),
+                v=float(cmd.v),
+                omega=float(cmd.omega),
+                wheel_left=float(cmd.wheel_left),
+                wheel_right=float(cmd.wheel_right),
+                x_ref=vec2(cmd.x_ref),
+                delta=vec2(cmd.delta),
+                dx=vec2(cmd.dx),
                 links=[
                     LinkInfo(
                         obstacle_id=lk.obstacle_id,
-                        center=tuple(lk.center),
-                        radius=lk.radius,
-                        r_imp=lk.r_imp,
-                        deflection=tuple(lk.deflection),
+                        center=vec2(lk.center),
+                        radius=float(lk.radius),
+                        r_imp=float(lk.r_imp),
+                        deflection=vec2(lk.deflection),
                     )
                     for lk in cmd.links
                 ],
-                intervened=cmd.intervened,
-                stuck=cmd.stuck,
+                intervened=bool(cmd.intervened),
+                stuck=bool(cmd.stuck),
                 clearance=None if not np.isfinite(cmd.clearance) else float(cmd.clearance),
                 mode=mode,
             ),
