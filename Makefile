@@ -3,7 +3,7 @@
 
 PY      := .venv/bin/python
 STAMP   := .venv/.installed
-EXTRAS  := sim,agents,perception,dev
+EXTRAS  := sim,agents,perception,mavlink,eval,ray,live,dev
 RUN_DIR := runs
 
 .PHONY: run test lint bench clean

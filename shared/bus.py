@@ -121,6 +121,10 @@ class BusConfig:
     retry_period_s: float = 0.25
     # how long one attempt may take [ms] ("connect/timeout_ms" of a client)
     connect_timeout_ms: int = 500
+    # Zenoh's shared-memory transport between processes of one host. Off unless asked: the
+    # project's messages are small, and with it on every process that meets a peer maps a
+    # shared pool, about 40 MB of resident memory per agent (bench/agents_footprint.py)
+    shared_memory: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -156,7 +160,8 @@ class BusConfig:
         cls, prefix: str = ENV_PREFIX, environ: Mapping[str, str] | None = None
     ) -> BusConfig:
         """The config from ``<prefix>MODE``, ``CONNECT``, ``LISTEN`` (comma-separated),
-        ``CONFIG`` (file), ``MULTICAST`` (0/1) and ``LEASE_MS``; the defaults for the rest.
+        ``CONFIG`` (file), ``MULTICAST`` (0/1), ``SHM`` (0/1) and ``LEASE_MS``; the defaults
+        for the rest.
 
         Empty variables count as unset. With ``CONFIG`` and no ``CONNECT``, the file's connect
         endpoints stand.
@@ -168,7 +173,8 @@ class BusConfig:
         return (
             f"mode={self.mode} connect={','.join(self.connect) or '-'} "
             f"listen={','.join(self.listen) or '-'} config={self.config_file or '-'} "
-            f"multicast={int(self.multicast)} lease_ms={self.lease_ms}"
+            f"multicast={int(self.multicast)} shm={int(self.shared_memory)} "
+            f"lease_ms={self.lease_ms}"
         )
 
 
@@ -199,6 +205,8 @@ def _env_fields(prefix: str, environ: Mapping[str, str]) -> dict[str, Any]:
         fields["config_file"] = config
     if (multicast := get("MULTICAST")) is not None:
         fields["multicast"] = _parse_bool(prefix + "MULTICAST", multicast)
+    if (shm := get("SHM")) is not None:
+        fields["shared_memory"] = _parse_bool(prefix + "SHM", shm)
     if (lease := get("LEASE_MS")) is not None:
         try:
             fields["lease_ms"] = int(lease)
@@ -249,6 +257,7 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         ("mode", cfg.mode),
         ("scouting/multicast/enabled", cfg.multicast),
         ("transport/link/tx/lease", cfg.lease_ms),
+        ("transport/shared_memory/enabled", cfg.shared_memory),
     ]
     if cfg.connect:
         settings.append(("connect/endpoints", list(cfg.connect)))
@@ -645,15 +654,18 @@ def run_router(cfg: BusConfig, stop: threading.Event, ready: threading.Event | N
     endpoints of ``cfg.connect`` that are neither its own listen endpoints nor the clients'
     default (so the default config never makes it dial itself). ``ready`` is set once it listens.
     """
-    listen = cfg.listen or (DEFAULT_ROUTER_LISTEN,)
+    # a config file's own listen endpoints stand unless some are given
+    listen = cfg.listen or (() if cfg.config_file else (DEFAULT_ROUTER_LISTEN,))
     connect = tuple(e for e in cfg.connect if e not in listen and e != DEFAULT_CONNECT)
     router_cfg = dataclasses.replace(cfg, mode="router", listen=listen, connect=connect)
+    # Zenoh's own log (refused TLS handshakes, denied keys) when RUST_LOG asks for it
+    zenoh.try_init_log_from_env()  # type: ignore[no-untyped-call]  # stub lacks "-> None"
     session = open_session(router_cfg, "router")
     try:
         logger.info(
             "Zenoh router %s listening on %s%s",
             session.zid(),
-            ", ".join(listen),
+            ", ".join(listen) or f"the endpoints of {cfg.config_file}",
             f", connecting to {', '.join(connect)}" if connect else "",
         )
         if ready is not None:

@@ -26,6 +26,8 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # help texts carry units in brackets ("[s]"), which rich markup would swallow
+    rich_markup_mode=None,
 )
 logger = logging.getLogger("swarmvlm")
 
@@ -47,6 +49,19 @@ ParamsOpt = Annotated[
         "--params",
         help="Pin impedance parameters to a case of Table I (I..VI); "
         "default: the scenario family's own row (oracle).",
+    ),
+]
+
+
+LivePortOpt = Annotated[
+    int,
+    typer.Option("--live-port", help="Port of the live view's WebSocket server (with --live)."),
+]
+LiveOpt = Annotated[
+    bool,
+    typer.Option(
+        "--live",
+        help="Stream the run to Foxglove (ws://127.0.0.1:<live-port>) while it goes on.",
     ),
 ]
 
@@ -93,8 +108,12 @@ def sim(
         Path | None,
         typer.Option("--record", help="Write the run to an MCAP file (opens in Foxglove)."),
     ] = None,
+    live: LiveOpt = False,
+    live_port: LivePortOpt = 8765,
 ) -> None:
-    """Run drone and robot to the goal in one process and print the run's summary."""
+    """Run drone and robot to the goal in one process and print the run's summary.
+
+    With --live the run goes at real time and streams to Foxglove as it goes."""
     from shared.params import resolve_params
     from sim.runner import run_scenario
 
@@ -111,7 +130,19 @@ def sim(
         sc.seed,
         params or "oracle",
     )
-    summary = run_scenario(sc, params, record=record, gui=gui)
+    view = None
+    if live:
+        from sim.live import LiveView
+
+        try:
+            view = LiveView(port=live_port)
+        except RuntimeError as exc:
+            _fail(str(exc))
+    try:
+        summary = run_scenario(sc, params, record=record, gui=gui, live=view)
+    finally:
+        if view is not None:
+            view.close()
     if as_json:
         typer.echo(json.dumps(summary))
         return
@@ -288,15 +319,16 @@ def _process(role: str) -> Any:
     return stop
 
 
-def _serve(role: str, bus_cfg: Any, keys: Any, stop: Any, make_node: Any) -> None:
-    """Open the bus, build the process's node on it, run it until stopped, close all."""
+def _serve(role: str, bus_cfg: Any, keys: Any, stop: Any, make_node: Any) -> Any:
+    """Open the bus, build the process's node on it, run it until stopped, close all; returns
+    what the node's run returns."""
     from shared.bus import Bus, BusError
 
     try:
         with Bus(bus_cfg, keys, role) as bus:
             node = make_node(bus)
             try:
-                node.run(stop)
+                return node.run(stop)
             finally:
                 close = getattr(node, "close", None)
                 if close is not None:
@@ -324,7 +356,8 @@ def router(
 
     stop = _process("router")
     try:
-        cfg = bus_config("router", None, listen or ["tcp/127.0.0.1:7447"], zenoh_config)
+        # no --listen: tcp/127.0.0.1:7447, or the config file's own endpoints
+        cfg = bus_config("router", None, listen, zenoh_config)
         run_router(cfg, stop)
     except (BusError, ValueError) as exc:
         _fail(str(exc))
@@ -345,6 +378,10 @@ def world(
     wait_for: Annotated[
         str, typer.Option("--wait-for", help="Agents that must be alive before the run starts.")
     ] = "drone,robot",
+    live_port: Annotated[
+        int | None,
+        typer.Option("--live-port", help="Stream the run and the camera to Foxglove on this port."),
+    ] = None,
     mode: ModeOpt = None,
     connect: ConnectOpt = None,
     listen: ListenOpt = None,
@@ -361,12 +398,19 @@ def world(
 
     run = make_config(camera_hz=camera_hz)
     node_cfg = WorldNodeConfig(
-        run=run, timing=t, record=record, wait_for=tuple(r for r in wait_for.split(",") if r)
+        run=run,
+        timing=t,
+        record=record,
+        wait_for=tuple(r for r in wait_for.split(",") if r),
+        live_port=live_port,
     )
     logger.info(
         "world: %s, timing %s, camera %d Hz, waits for %s", sc.name, t, camera_hz, node_cfg.wait_for
     )
-    _serve("world", cfg, keys, stop, lambda bus: WorldNode(bus, keys, sc, node_cfg))
+    summary = _serve("world", cfg, keys, stop, lambda bus: WorldNode(bus, keys, sc, node_cfg))
+    if summary is not None:
+        # the run's summary, for whoever reads the world's output (docker compose logs)
+        typer.echo(json.dumps(summary))
 
 
 @app.command()
@@ -423,6 +467,69 @@ def robot(
     node_cfg = RobotNodeConfig(timing=t, fallback=fallback, pinned=params, stale_s=stale_s)
     logger.info("robot: timing %s, fallback %s, pinned %s", t, fallback, params)
     _serve("robot", cfg, keys, stop, lambda bus: RobotNode(bus, keys, node_cfg))
+
+
+@app.command()
+def mavlink(
+    device: Annotated[
+        str,
+        typer.Option(
+            "--device",
+            help="MAVLink link: udpin:HOST:PORT (listen; PX4 SITL sends to 14540, ArduPilot "
+            "SITL's MAVProxy to 14550), udpout:HOST:PORT (send first), tcp:HOST:PORT, or a "
+            "serial port /dev/ttyACM0,BAUD.",
+        ),
+    ] = "udpin:127.0.0.1:14540",
+    rate_hz: Annotated[
+        float, typer.Option("--rate-hz", help="Position targets per second (above 2).")
+    ] = 20.0,
+    stale_s: Annotated[
+        float,
+        typer.Option("--stale-s", help="Setpoints older than this hold the vehicle (seconds)."),
+    ] = 0.3,
+    land_after_s: Annotated[
+        float,
+        typer.Option(
+            "--land-after-s", help="A bus silent this long lands an armed vehicle (seconds)."
+        ),
+    ] = 2.0,
+    source_system: Annotated[
+        int, typer.Option("--source-system", help="Our MAVLink system id (1..255).")
+    ] = 245,
+    mode: ModeOpt = None,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    zenoh_config: ZenohConfigOpt = None,
+    fleet: FleetOpt = "default",
+) -> None:
+    """Fly a PX4 or ArduPilot vehicle from the drone agent's setpoints over MAVLink."""
+    try:
+        from agents.drone.mavlink import MavlinkConfig, MavlinkError, MavlinkNode
+    except ImportError as exc:
+        _fail(f"mavlink needs pymavlink (pip install 'swarmvlm[mavlink]'): {exc}")
+        raise  # unreachable
+    try:
+        node_cfg = MavlinkConfig(
+            device=device,
+            rate_hz=rate_hz,
+            stale_s=stale_s,
+            land_after_s=land_after_s,
+            source_system=source_system,
+        )
+    except ValueError as exc:
+        _fail(str(exc))
+        raise  # unreachable
+    stop = _process("mavlink")
+    cfg, keys = _bus(mode, connect, listen, zenoh_config, fleet)
+    logger.info("mavlink: %s", node_cfg)
+
+    def make_node(bus: Any) -> Any:
+        try:
+            return MavlinkNode(bus, keys, node_cfg)
+        except MavlinkError as exc:
+            _fail(str(exc))
+
+    _serve("mavlink", cfg, keys, stop, make_node)
 
 
 @app.command()
@@ -540,6 +647,8 @@ def up(
             help="on: start the perception service (detector backend) and its bridge; off: none.",
         ),
     ] = "on",
+    live: LiveOpt = False,
+    live_port: LivePortOpt = 8765,
     fleet: FleetOpt = "default",
 ) -> None:
     """Run the whole stack as processes on loopback (router, world, camera, perception, agents)."""
@@ -573,6 +682,7 @@ def up(
         camera_hz=camera_hz or (1 if perception == "on" else 0),
         perception=perception == "on",
         fleet=fleet,
+        live_port=live_port if live else None,
     )
     summary = run_stack(spec, stop)
     if summary is None:
@@ -724,6 +834,18 @@ def _register_perception_tools() -> None:
 
 
 _register_perception_tools()
+
+
+def _register_eval_tools() -> None:
+    """``eval``, ``tune`` and ``report`` (PyBullet, pyarrow and Optuna load when they run)."""
+    from sim.eval_cli import eval_trials, report, tune
+
+    app.command("eval")(eval_trials)
+    app.command("tune")(tune)
+    app.command("report")(report)
+
+
+_register_eval_tools()
 
 
 def main() -> None:

@@ -43,6 +43,8 @@ class StackSpec:
     params: str | None = None
     timing: str = "lockstep"
     record: Path | None = None
+    # stream the run to Foxglove from the world process on this port (None: off)
+    live_port: int | None = None
     camera_hz: int = 0
     # start the perception service (detector backend) and the bridge; needs camera_hz > 0
     perception: bool = False
@@ -130,6 +132,8 @@ class Stack:
                 args += ["--seed", str(spec.seed)]
             if spec.record is not None:
                 args += ["--record", str(spec.record)]
+            if spec.live_port is not None:
+                args += ["--live-port", str(spec.live_port)]
             if spec.camera_hz:
                 wait = "drone,robot,camera" + (",perception" if spec.perception else "")
                 args += ["--wait-for", wait]

@@ -223,6 +223,7 @@ class Runner:
         record: str | Path | None = None,
         gui: bool = False,
         noise_seed: int | None = None,
+        live: Any = None,
     ) -> None:
         self.scenario = scenario
         self.cfg = cfg or make_config()
@@ -237,15 +238,22 @@ class Runner:
         self.robot = RobotAgent(self.cfg.robot, active, goal, arena, tall)
         self.goal = goal
         self.record_path = Path(record) if record else None
+        # a sim.live.LiveView: the record's channels streamed as the run goes, at real time
+        self.live = live
 
     def run(self) -> dict[str, Any]:
         from sim.record import RunRecorder
 
         recorder = RunRecorder(self.record_path) if self.record_path else None
+        sink: Any = recorder
+        if self.live is not None:  # the live view is its owner's to close
+            from sim.live import Tee
+
+            sink = Tee(recorder, self.live)
         try:
-            summary = self._loop(recorder)
-            if recorder is not None:
-                recorder.write("/outcome", self.world.t, summary)
+            summary = self._loop(sink)
+            if sink is not None:
+                sink.write("/outcome", self.world.t, summary)
             return summary
         finally:
             if recorder is not None:
@@ -286,7 +294,7 @@ class Runner:
                 logger.warning("robot reports itself stuck at t=%.1f s", t)
                 break
             world.step_control()
-            if self.gui:
+            if self.gui or self.live is not None:
                 time.sleep(dt)
         return trace.summary(
             sc,
@@ -378,7 +386,9 @@ def run_scenario(
     cfg: RunConfig | None = None,
     record: str | Path | None = None,
     gui: bool = False,
+    live: Any = None,
 ) -> dict[str, Any]:
-    """Run one scenario to its end and return the summary (CONTRACTS.md metrics)."""
+    """Run one scenario to its end and return the summary (CONTRACTS.md metrics); with
+    ``live`` (a ``sim.live.LiveView``) at real time, streaming as it goes."""
     active = active_params_for(scenario, params)
-    return Runner(scenario, active, cfg, record, gui).run()
+    return Runner(scenario, active, cfg, record, gui, live=live).run()

@@ -72,6 +72,8 @@ class WorldNodeConfig:
     # the map and scenario are re-published this often for late joiners [s, wall]
     republish_s: float = 1.0
     record: Path | None = None
+    # stream the record's channels and the camera to Foxglove on this port (None: off)
+    live_port: int | None = None
 
 
 def _pose(
@@ -311,7 +313,16 @@ class WorldNode:
                 )
                 return None
         self._publish_static(force=True)
-        rec = RunRecorder(cfg.record) if cfg.record else None
+        rec: Any = RunRecorder(cfg.record) if cfg.record else None
+        if cfg.live_port is not None:
+            from shared.messages import CameraFrame
+            from sim.live import LiveView, Tee
+
+            live = LiveView(port=cfg.live_port)
+            self.bus.on(
+                self.keys.camera_frame, CameraFrame, lambda f: live.frame(f.t, f.data, f.encoding)
+            )
+            rec = Tee(rec, live)
         try:
             summary = self._loop(stop, rec)
             if summary is not None:

@@ -109,6 +109,13 @@ def test_zenoh_config_applies_the_fields() -> None:
     assert json.loads(conf.get_json("transport/link/tx/lease")) == 1500
     assert json.loads(conf.get_json("connect/timeout_ms")) == cfg.connect_timeout_ms
     assert json.loads(conf.get_json("connect/exit_on_failure")) is True
+    # shared memory is off unless asked (it costs each agent ~40 MB resident)
+    assert json.loads(conf.get_json("transport/shared_memory/enabled")) is False
+    on = zenoh_config(BusConfig(shared_memory=True))
+    assert json.loads(on.get_json("transport/shared_memory/enabled")) is True
+    assert BusConfig.from_env(environ={"SWARMVLM_ZENOH_SHM": "1"}).shared_memory is True
+    with pytest.raises(ValueError, match="SHM"):
+        BusConfig.from_env(environ={"SWARMVLM_ZENOH_SHM": "maybe"})
 
 
 def test_zenoh_config_file_first_then_fields(tmp_path: Path) -> None:
@@ -407,7 +414,7 @@ def test_message_queue_get_times_out() -> None:
 
 
 def test_from_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    for name in ("MODE", "CONNECT", "LISTEN", "CONFIG", "MULTICAST", "LEASE_MS"):
+    for name in ("MODE", "CONNECT", "LISTEN", "CONFIG", "MULTICAST", "SHM", "LEASE_MS"):
         monkeypatch.delenv(f"SWARMVLM_ZENOH_{name}", raising=False)
     assert BusConfig.from_env() == BusConfig()
 
