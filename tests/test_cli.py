@@ -27,6 +27,10 @@ COMMANDS = [
     "perception-bridge",
     "train-detector",
     "perception-eval",
+    "mavlink",
+    "eval",
+    "tune",
+    "report",
 ]
 
 
@@ -44,6 +48,36 @@ def test_every_help_page_reads(command: list[str]) -> None:
     assert "Usage" in out.stdout
     if command:
         assert "--" in out.stdout  # options are listed
+
+
+def test_every_command_has_a_help_page_test() -> None:
+    from shared.cli import app
+
+    names = {c.name for c in app.registered_commands if c.name} | {
+        c.callback.__name__ for c in app.registered_commands if not c.name and c.callback
+    }
+    assert names == set(COMMANDS)
+
+
+def test_the_world_prints_its_summary_for_the_logs() -> None:
+    """A world on its own (no agents come) ends with an error after its wait; one that runs to
+    the end prints the summary as JSON (docker compose logs show it): the launcher's stack
+    test reads the summary from the bus, this one from the world's stdout."""
+    from sim.launcher import Stack, StackSpec
+
+    spec = StackSpec(scenario="case1", params="I")
+    with Stack(spec) as stack:
+        stack.start("router")
+        drone, robot = stack.start("drone"), stack.start("robot")
+        world = subprocess.run(
+            [sys.executable, "-m", "shared.cli", "world", "--scenario", "case1", "--connect",
+             spec.endpoint],
+            capture_output=True, text=True, timeout=240, check=False,
+        )  # fmt: skip
+        assert drone.poll() is None and robot.poll() is None
+    assert world.returncode == 0, world.stderr[-2000:]
+    summary = json.loads(world.stdout.strip().splitlines()[-1])
+    assert summary["success"] and set(SUMMARY_KEYS) <= set(summary)
 
 
 def test_bad_perception_options_are_one_line_errors() -> None:
