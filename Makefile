@@ -6,7 +6,7 @@ STAMP   := .venv/.installed
 EXTRAS  := sim,agents,perception,mavlink,eval,ray,live,dev
 RUN_DIR := runs
 
-.PHONY: run test lint bench clean
+.PHONY: run test lint bench clean compose-client
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv .venv
@@ -22,8 +22,17 @@ run: $(STAMP)
 	.venv/bin/swarmvlm plot $(RUN_DIR)/case4.mcap --out $(RUN_DIR)/case4.png --velocity
 
 ## test: the whole test suite (what CI runs)
-test: $(STAMP)
+test: $(STAMP) compose-client
 	$(PY) -m pytest -q
+
+# The compose checks need Debian's docker-compose client (no Docker engine): install it where
+# apt-get can (as root), else say that tests/test_deploy.py will skip that one check.
+compose-client:
+	@command -v docker-compose >/dev/null 2>&1 || { \
+	  [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
+	  { apt-get install -y -q docker-compose >/dev/null 2>&1 || \
+	    { apt-get update -q >/dev/null 2>&1 && apt-get install -y -q docker-compose >/dev/null 2>&1; }; }; \
+	} || echo "note: no docker-compose client; tests/test_deploy.py skips 'docker-compose config'"
 
 ## lint: ruff and mypy
 lint: $(STAMP)

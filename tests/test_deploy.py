@@ -308,8 +308,6 @@ def test_router_is_the_zenoh_of_the_python_package(services: dict[str, dict[str,
 def test_router_config_enables_the_rest_api() -> None:
     """The health check talks to the REST API on 8000, which router.json5 must switch on."""
     config = ROOT / "deploy" / "zenoh" / "router.json5"
-    if not config.is_file():
-        pytest.skip("deploy/zenoh/router.json5 is not written yet")
     text = config.read_text()
     assert re.search(r"http_port\s*:\s*\"?8000\"?", text), "router.json5 has no REST on 8000"
     assert 'mode: "router"' in text or "mode: 'router'" in text or '"mode": "router"' in text
