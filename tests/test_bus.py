@@ -501,3 +501,26 @@ def test_router_never_dials_itself(monkeypatch: pytest.MonkeyPatch) -> None:
     assert seen[0].mode == "router"
     assert seen[0].listen == ("tcp/127.0.0.1:7447",) and seen[0].connect == ()
     assert seen[1].listen == ("tcp/0.0.0.0:7447",) and seen[1].connect == ("tcp/10.0.0.5:7447",)
+
+
+def test_a_router_config_file_keeps_its_own_listen_endpoints(tmp_path: Path, keys: Keys) -> None:
+    """``swarmvlm router --zenoh-config FILE`` without ``--listen`` listens where the file says
+    (as zenohd does), not on the default endpoint."""
+    port = _free_port()
+    conf = tmp_path / "router.json5"
+    conf.write_text(f'{{ listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }} }}')
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "shared.cli", "router", "--zenoh-config", str(conf)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        cfg = BusConfig(connect=(f"tcp/127.0.0.1:{port}",), connect_retries=40)
+        with Bus(cfg, keys, "sub") as sub, Bus(cfg, keys, "pub") as pub:
+            latest = sub.latest(keys.drone_pose, Pose)
+            assert _until(pub, keys.drone_pose, latest, tick=3) == _pose(3)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err.decode()[-2000:]
+    assert f"listening on the endpoints of {conf}" in err.decode()
