@@ -22,11 +22,13 @@ switches the robot's obstacle links off (the safety layer still acts).
 
 Comparisons use the same seeds on both sides; rates carry 95% Wilson intervals (CONTRACTS.md).
 Workers are spawned processes (PyBullet and the pipeline are per process; nothing is forked
-from a process holding either); ``executor="ray"`` sends the same function to a Ray cluster.
+from a process holding either), kept for the life of the process so that later batches skip
+their start-up; ``executor="ray"`` sends the same function to a Ray cluster.
 """
 
 from __future__ import annotations
 
+import atexit
 import logging
 import math
 import multiprocessing as mp
@@ -232,14 +234,43 @@ def run_trial(spec: TrialSpec) -> dict[str, Any]:
 # ---------------------------------------------------------------------------- executors
 
 
+# worker pools by size, kept for the life of the process: a suite makes many small batches
+# (a tuner's candidate is a handful of trials), and each new pool would pay the workers'
+# start-up (imports, PyBullet, the perception pipeline) again
+_POOLS: dict[int, Any] = {}
+
+
+def close_pools() -> None:
+    """Stop the worker pools (also done at exit)."""
+    while _POOLS:
+        _, pool = _POOLS.popitem()
+        pool.close()
+        pool.join()
+
+
+def _pool(workers: int) -> Any:
+    pool = _POOLS.get(workers)
+    if pool is None:
+        if not _POOLS:
+            atexit.register(close_pools)
+        pool = _POOLS[workers] = mp.get_context("spawn").Pool(workers)
+    return pool
+
+
 def _local(specs: Sequence[TrialSpec], workers: int) -> Iterator[dict[str, Any]]:
     if workers <= 1:
         for spec in specs:
             yield run_trial(spec)
         return
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(workers) as pool:
-        yield from pool.imap(run_trial, specs, chunksize=1)
+    try:
+        yield from _pool(workers).imap(run_trial, specs, chunksize=1)
+    except BaseException:
+        # a trial that raised, or an interrupt: the workers may be mid-trial; start afresh
+        pool = _POOLS.pop(workers, None)
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+        raise
 
 
 def _ray(specs: Sequence[TrialSpec], workers: int, address: str | None) -> Iterator[dict[str, Any]]:
