@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import logging
 import platform
+import shutil
 import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -218,6 +219,8 @@ def run_suite(cfg: SuiteConfig, out_dir: Path, progress: bool = True) -> dict[st
         progress=progress,
     )
     tuning: dict[str, Any] = {}
+    # fresh studies: a journal left by an earlier report would be resumed, not re-run
+    shutil.rmtree(out_dir / "tune", ignore_errors=True)
     for fam in FAMILIES:
         tcfg = TuneConfig(
             scenario=fam,
