@@ -189,3 +189,80 @@ def test_summary_rates_carry_wilson_intervals(oracle_row: dict[str, Any]) -> Non
     assert lo < 2 / 3 < hi
     assert s["failures"] == {"collision": 1}
     assert "perception" not in s
+
+
+def test_the_report_says_which_targets_hold(oracle_row: dict[str, Any], tmp_path: Path) -> None:
+    """The report's text from a suite's results: the paper beside ours, the scale it was made
+    at, and a missed target named (here: one family's oracle clean success below 99%)."""
+    from sim.report import FAMILIES, REPLICAS, render
+
+    failed = {**oracle_row, "clean_success": False}
+    figs = tmp_path / "results"
+    figs.mkdir()
+
+    def nav(rows: list[dict[str, Any]]) -> dict[str, Any]:
+        return {"rows": rows, "summary": summarise(rows)}
+
+    good = [oracle_row] * 4
+    res: dict[str, Any] = {
+        "scale": 0.02,
+        "workers": 2,
+        "wall_s": 180.0,
+        "replicas": {
+            n: {
+                "summary": oracle_row | {"reason": "success"},
+                "trajectory": figs / f"{n}_trajectory.png",
+                "velocity": figs / f"{n}_velocity.png",
+            }
+            for n in REPLICAS
+        },
+        "fixed": {"best": "I", "trials_per_case": 1},
+        "navigation": {
+            f: {
+                "oracle": nav(good if f != "case2" else [*good[:3], failed]),
+                "perceived": nav(good),
+                "fixed": nav(good),
+                "test": mcnemar_one_sided([True] * 4, [True] * 4),
+            }
+            for f in FAMILIES
+        },
+        "ablations": {
+            "trials": 4,
+            "families": {
+                f: {
+                    k: summarise(good) for k in ("full method", "no impedance", "no obstacle-links")
+                }
+                for f in FAMILIES
+            },
+        },
+        "perception": {
+            "lighting": {
+                x: {"accuracy": 0.9, "wilson95": [0.8, 0.95], "requests": 10}
+                for x in ("good", "poor")
+            }
+        },
+        "tuning": {
+            f: {
+                "candidates": 2,
+                "trials_per_candidate": 1,
+                "best": {"m": 1.0, "k": 2.0, "d": 3.0, "f_coeff": 0.5, "score": 11.0},
+                "holdout": {
+                    "tuned_score": 11.1,
+                    "table_score": 11.0,
+                    "tuned_success": 1.0,
+                    "table_success": 1.0,
+                    "diff": {"mean": 0.1, "lo": 0.05 if f == "case6" else -0.1, "hi": 0.2},
+                },
+            }
+            for f in FAMILIES
+        },
+        "success_figure": figs / "success_by_family.png",
+        "perception_figure": figs / "perception_by_lighting.png",
+    }
+    text = render(res, tmp_path / "RESULTS.md")
+    assert "made at scale 0.02" in text
+    assert "| case1 | 0." in text and "(0.45)" in text  # ours beside the paper's
+    assert "**not met** in case2" in text
+    assert "met in every family" in text  # perceived never significantly worse here
+    assert "Families where the interval lies above 0: case6." in text
+    assert "](results/success_by_family.png)" in text
