@@ -49,8 +49,13 @@ SAMPLE_PERIOD_S = 0.02
 MB = 1e6
 
 
-def build_lean_venv(dest: Path) -> Path:
-    """A fresh venv under ``dest`` with this checkout installed with the agents extra only."""
+def build_lean_venv(
+    dest: Path, env: dict[str, str] | None = None, timeout: float | None = None
+) -> Path:
+    """A fresh venv under ``dest`` with this checkout installed with the agents extra only
+    (``tests/test_lean_install.py`` builds its venv with this too). The checkout's metadata and
+    packages are copied first, so that the wheel build writes nothing into the working tree.
+    Raises ``RuntimeError`` with the tool's output when ``venv`` or ``pip`` fails."""
     src = dest / "src"
     src.mkdir(parents=True)
     for name in SOURCES:
@@ -60,12 +65,16 @@ def build_lean_venv(dest: Path) -> Path:
         else:
             shutil.copy2(path, src / name)
     venv = dest / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
-    subprocess.run(
+    steps = [
+        [sys.executable, "-m", "venv", str(venv)],
         [str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", f"{src}[agents]"],
-        check=True,
-        cwd=dest,
-    )
+    ]
+    for argv in steps:
+        done = subprocess.run(
+            argv, cwd=dest, env=env, capture_output=True, text=True, timeout=timeout, check=False
+        )
+        if done.returncode != 0:
+            raise RuntimeError(f"{' '.join(argv)} failed:\n{done.stdout}\n{done.stderr}")
     return venv
 
 

@@ -19,6 +19,8 @@ from typing import Annotated, Any
 
 import typer
 
+from shared.runtime import fail as _fail
+
 app = typer.Typer(
     name="swarmvlm",
     help="SwarmVLM: a drone leads a ground robot through a cluttered warehouse "
@@ -72,11 +74,6 @@ def _setup_logging(verbose: bool = False) -> None:
         stream=sys.stderr,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-
-
-def _fail(message: str) -> None:
-    typer.echo(f"error: {message}", err=True)
-    raise typer.Exit(code=2)
 
 
 def _load(scenario: str, seed: int | None) -> Any:
@@ -303,7 +300,6 @@ def _bus(
         return bus_config(mode, connect, listen, zenoh_config), Keys(fleet)
     except ValueError as exc:
         _fail(str(exc))
-        raise  # unreachable
 
 
 def _process(role: str) -> Any:
@@ -507,7 +503,6 @@ def mavlink(
         from agents.drone.mavlink import MavlinkConfig, MavlinkError, MavlinkNode
     except ImportError as exc:
         _fail(f"mavlink needs pymavlink (pip install 'swarmvlm[mavlink]'): {exc}")
-        raise  # unreachable
     try:
         node_cfg = MavlinkConfig(
             device=device,
@@ -518,7 +513,6 @@ def mavlink(
         )
     except ValueError as exc:
         _fail(str(exc))
-        raise  # unreachable
     stop = _process("mavlink")
     cfg, keys = _bus(mode, connect, listen, zenoh_config, fleet)
     logger.info("mavlink: %s", node_cfg)

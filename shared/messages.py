@@ -484,16 +484,13 @@ def at_or_after_tick(tick: int) -> Callable[[Any], bool]:
 
 
 def vec2(a: Any) -> Vec2:
-    """(x, y) of a numpy array or sequence as plain floats (a model validates those several
-    times faster than numpy scalars)."""
-    x, y = (float(v) for v in a[:2])
-    return (x, y)
+    """(x, y) of a numpy array or sequence as plain floats."""
+    return (float(a[0]), float(a[1]))
 
 
 def vec3(a: Any) -> Vec3:
     """(x, y, z) of a numpy array or sequence as plain floats."""
-    x, y, z = (float(v) for v in a[:3])
-    return (x, y, z)
+    return (float(a[0]), float(a[1]), float(a[2]))
 
 
 def encode(msg: BaseModel) -> bytes:

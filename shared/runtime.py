@@ -15,10 +15,18 @@ import signal
 import sys
 import threading
 from types import FrameType
-from typing import Literal
+from typing import Literal, NoReturn
 
 Timing = Literal["lockstep", "realtime"]
 TIMINGS: tuple[str, ...] = ("lockstep", "realtime")
+
+
+def fail(message: str) -> NoReturn:
+    """A command-line error: one line ``error: ...`` on stderr, exit code 2."""
+    import typer
+
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code=2)
 
 
 def setup_logging(role: str, verbose: bool = False) -> None:

@@ -16,6 +16,8 @@ from typing import Annotated, Any
 
 import typer
 
+from shared.runtime import fail as _fail
+
 WorkersOpt = Annotated[
     int, typer.Option("--workers", "-j", help="Worker processes (local) or CPUs (local Ray).")
 ]
@@ -27,11 +29,6 @@ AddressOpt = Annotated[
     str | None,
     typer.Option("--address", help="A Ray cluster's address (with --executor ray)."),
 ]
-
-
-def _fail(message: str) -> None:
-    typer.echo(f"error: {message}", err=True)
-    raise typer.Exit(code=2)
 
 
 def _format_summary(name: str, s: dict[str, Any]) -> str:

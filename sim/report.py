@@ -38,11 +38,11 @@ from pathlib import Path
 from typing import Any
 
 from shared.params import CASE_IDS
+from sim.metrics import mcnemar_one_sided
 from sim.trials import (
     FAMILIES,
     TrialSpec,
     family_case,
-    mcnemar_one_sided,
     run_trials,
     summarise,
 )

@@ -40,10 +40,12 @@ from pathlib import Path
 from typing import Any
 
 from shared.params import CASE_IDS, TABLE_I, ActiveParams, ImpedanceParams
+from sim.scenario import FAMILY_OF, SCENARIO_NAMES
 
 logger = logging.getLogger(__name__)
 
-FAMILIES: tuple[str, ...] = ("case1", "case2", "case3", "case4", "case5", "case6")
+# a family is one of the scenario names: a seed draws one of its layouts (sim/generate.py)
+FAMILIES: tuple[str, ...] = SCENARIO_NAMES
 ABLATIONS: tuple[str, ...] = ("impedance", "obstacle-links")
 LIGHTINGS: tuple[str, ...] = ("good", "poor")
 # the case flown when perception gives no confident answer twice in a row (CONTRACTS.md)
@@ -52,6 +54,21 @@ FALLBACK_CASE = "III"
 PERCEIVE_AT_S: tuple[float, ...] = (0.0, 1.0)
 FRAME_GAP_S = 0.5
 
+# what a trial's row takes from its run's summary (sim.runner.SUMMARY_KEYS)
+SUMMARY_COLUMNS: tuple[str, ...] = (
+    "success",
+    "clean_success",
+    "reason",
+    "collisions",
+    "drone_path_m",
+    "robot_path_m",
+    "max_deviation_m",
+    "min_clearance_m",
+    "safety_interventions",
+    "time_to_goal_s",
+    "sim_time_s",
+    "wall_time_s",
+)
 # the columns of trials.parquet, in order
 COLUMNS: tuple[str, ...] = (
     "scenario",
@@ -68,26 +85,15 @@ COLUMNS: tuple[str, ...] = (
     "perceived_case",
     "perception_distance",
     "perception_confident",
-    "success",
-    "clean_success",
-    "reason",
-    "collisions",
-    "drone_path_m",
-    "robot_path_m",
-    "max_deviation_m",
-    "min_clearance_m",
-    "safety_interventions",
-    "time_to_goal_s",
-    "sim_time_s",
-    "wall_time_s",
+    *SUMMARY_COLUMNS,
 )
 
 
 def family_case(scenario: str) -> str:
     """The case a family's layouts belong to: ``case4`` -> ``IV``."""
-    if scenario not in FAMILIES:
+    if scenario not in FAMILY_OF:
         raise ValueError(f"unknown family {scenario!r}: expected one of {', '.join(FAMILIES)}")
-    return CASE_IDS[FAMILIES.index(scenario)]
+    return FAMILY_OF[scenario]
 
 
 def check_params_mode(mode: str) -> str:
@@ -227,7 +233,7 @@ def run_trial(spec: TrialSpec) -> dict[str, Any]:
         "perceived_case": None if perceived is None else perceived["case_id"],
         "perception_distance": None if perceived is None else perceived["distance"],
         "perception_confident": None if perceived is None else perceived["confident"],
-        **{k: summary[k] for k in COLUMNS if k in summary and k not in ("seed", "scenario")},
+        **{k: summary[k] for k in SUMMARY_COLUMNS},
     }
 
 
@@ -426,32 +432,3 @@ def specs_for(
         light = (LIGHTINGS[seed % 2]) if lighting == "mixed" else lighting
         out.append(TrialSpec(scenario, seed, mode, ablate, light))
     return out
-
-
-def paired_difference(
-    a: Sequence[float],
-    b: Sequence[float],
-    resamples: int = 10000,
-    seed: int = 0,
-) -> dict[str, float]:
-    """Mean of ``a - b`` over paired samples with its 95% percentile bootstrap interval."""
-    import numpy as np
-
-    if len(a) != len(b) or not a:
-        raise ValueError("paired samples must be non-empty and of equal length")
-    diff = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, len(diff), size=(resamples, len(diff)))
-    means = diff[idx].mean(axis=1)
-    lo, hi = np.percentile(means, [2.5, 97.5])
-    return {"mean": float(diff.mean()), "lo": float(lo), "hi": float(hi), "n": len(diff)}
-
-
-def mcnemar_one_sided(a: Sequence[bool], b: Sequence[bool]) -> dict[str, float]:
-    """Exact one-sided McNemar test that ``b`` succeeds less often than ``a`` on paired trials:
-    the p-value of seeing at least this many (a ok, b failed) among the discordant pairs."""
-    only_a = sum(x and not y for x, y in zip(a, b, strict=True))
-    only_b = sum(y and not x for x, y in zip(a, b, strict=True))
-    n = only_a + only_b
-    p = sum(math.comb(n, i) for i in range(only_a, n + 1)) / 2**n if n else 1.0
-    return {"only_first": only_a, "only_second": only_b, "p_value": p}

@@ -31,7 +31,8 @@ from pathlib import Path
 from typing import Any
 
 from shared.params import TABLE_I, ImpedanceParams
-from sim.trials import TrialSpec, family_case, paired_difference, run_trials
+from sim.metrics import paired_difference
+from sim.trials import TrialSpec, family_case, run_trials
 
 logger = logging.getLogger(__name__)
 

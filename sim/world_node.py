@@ -154,25 +154,25 @@ class WorldNode:
             ),
         )
 
-    def _pose_messages(self, tick: int | None) -> list[tuple[str, Any]]:
+    def _poses(self, tick: int | None) -> tuple[Pose, Pose]:
+        """The drone's and the robot's pose now."""
         w, t = self.world, self.world.t
         ds, rs = w.drone_state(), w.robot_state()
-        return [
-            (self.keys.drone_pose, _pose(t, tick, ds.pos_w, ds.vel_w, ds.yaw)),
-            (self.keys.robot_pose, _pose(t, tick, rs.pos_w, rs.vel_w, rs.yaw, rs.yaw_rate)),
-        ]
+        return (
+            _pose(t, tick, ds.pos_w, ds.vel_w, ds.yaw),
+            _pose(t, tick, rs.pos_w, rs.vel_w, rs.yaw, rs.yaw_rate),
+        )
 
     def _publish_poses(self, tick: int | None) -> None:
-        for key, msg in self._pose_messages(tick):
-            self.bus.publish(key, msg)
+        drone_pose, robot_pose = self._poses(tick)
+        self.bus.publish(self.keys.drone_pose, drone_pose)
+        self.bus.publish(self.keys.robot_pose, robot_pose)
 
     def _publish_state(self, tick: int | None, scan_due: bool, frame_due: bool) -> None:
         """Everything the agents need for a tick: in lockstep one ``WorldTick``; in realtime
         the poses, the scan, the movers and the clock (last) on their own keys, in one burst."""
         w, t = self.world, self.world.t
-        ds, rs = w.drone_state(), w.robot_state()
-        drone_pose = _pose(t, tick, ds.pos_w, ds.vel_w, ds.yaw)
-        robot_pose = _pose(t, tick, rs.pos_w, rs.vel_w, rs.yaw, rs.yaw_rate)
+        drone_pose, robot_pose = self._poses(tick)
         scan: LidarScan | None = None
         if scan_due:
             sc = w.scan()

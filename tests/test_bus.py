@@ -7,13 +7,11 @@ import json
 import logging
 import os
 import signal
-import socket
 import subprocess
 import sys
 import textwrap
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +30,7 @@ from shared.bus import (
 )
 from shared.keys import Keys
 from shared.messages import Ack, Clock, LidarScan, ObstaclePoses, Pose, WorldTick, drop_counts
+from sim.launcher import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 # every bounded wait in this file [s]
@@ -39,40 +38,8 @@ WAIT_S = 2.0
 _fleets = itertools.count()
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 def _pose(tick: int) -> Pose:
     return Pose(t=tick / 48, tick=tick, position=(tick, 0.0, 1.0), velocity=(0, 0, 0), yaw=0.0)
-
-
-@pytest.fixture
-def router() -> Iterator[str]:
-    """A router on a free loopback port, in a thread; yields its endpoint, always stops it."""
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    stop, ready = threading.Event(), threading.Event()
-    failure: list[BaseException] = []
-
-    def target() -> None:
-        try:
-            run_router(BusConfig(mode="router", listen=(endpoint,), lease_ms=1000), stop, ready)
-        except BaseException as exc:  # surfaced below
-            failure.append(exc)
-            ready.set()
-
-    thread = threading.Thread(target=target, name="zenoh-router", daemon=True)
-    thread.start()
-    try:
-        assert ready.wait(10.0), "router did not start"
-        assert not failure, failure
-        yield endpoint
-    finally:
-        stop.set()
-        thread.join(10.0)
-        assert not thread.is_alive(), "router thread did not stop"
 
 
 @pytest.fixture
@@ -318,7 +285,7 @@ def test_a_frozen_process_is_dropped_after_its_lease(router: str, keys: Keys) ->
 
 
 def test_client_without_router_gives_up(caplog: pytest.LogCaptureFixture) -> None:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     cfg = BusConfig(
         connect=(endpoint,), connect_retries=2, retry_period_s=0.1, connect_timeout_ms=200
     )
@@ -337,7 +304,7 @@ def test_client_without_router_gives_up(caplog: pytest.LogCaptureFixture) -> Non
 
 
 def test_client_waits_for_a_late_router(keys: Keys, caplog: pytest.LogCaptureFixture) -> None:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     stop, ready = threading.Event(), threading.Event()
 
     def late_router() -> None:
@@ -506,7 +473,7 @@ def test_router_never_dials_itself(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_a_router_config_file_keeps_its_own_listen_endpoints(tmp_path: Path, keys: Keys) -> None:
     """``swarmvlm router --zenoh-config FILE`` without ``--listen`` listens where the file says
     (as zenohd does), not on the default endpoint."""
-    port = _free_port()
+    port = free_port()
     conf = tmp_path / "router.json5"
     conf.write_text(f'{{ listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }} }}')
     proc = subprocess.Popen(

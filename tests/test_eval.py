@@ -26,12 +26,11 @@ from typer.testing import CliRunner
 from services.vlm_rag.cases import CaseDatabase, default_cases_path
 from shared.cli import app
 from shared.params import CASE_IDS, TABLE_I
+from sim.metrics import mcnemar_one_sided, paired_difference
 from sim.trials import (
     COLUMNS,
     TrialSpec,
     check_params_mode,
-    mcnemar_one_sided,
-    paired_difference,
     read_rows,
     run_trial,
     run_trials,

@@ -14,16 +14,11 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-# what a wheel of the project is built from
-SOURCES = ("pyproject.toml", "README.md", "shared", "agents", "sim", "services")
 # none of these may come with the agents extra
 HEAVY = ("torch", "pybullet", "transformers", "faiss", "pymavlink")
 
@@ -56,33 +51,12 @@ def _run(
 
 @pytest.fixture(scope="module")
 def lean_venv(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A venv holding the project with only the agents extra (built once for this module)."""
+    """A venv holding the project with only the agents extra (built once for this module, the
+    way ``bench/agents_footprint.py`` builds it), with a board's clean environment."""
+    from bench.agents_footprint import build_lean_venv
+
     root = tmp_path_factory.mktemp("lean")
-    src = root / "src"
-    src.mkdir()
-    for name in SOURCES:
-        path = ROOT / name
-        if path.is_dir():
-            shutil.copytree(path, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-        else:
-            shutil.copy2(path, src / name)
-    venv = root / "venv"
-    made = subprocess.run(
-        [sys.executable, "-m", "venv", str(venv)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
-    assert made.returncode == 0, made.stderr
-    pip = _run(
-        [str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", f"{src}[agents]"],
-        venv,
-        root,
-        timeout=540,
-    )
-    assert pip.returncode == 0, f"pip install .[agents] failed:\n{pip.stdout}\n{pip.stderr}"
-    return venv
+    return build_lean_venv(root, env=_clean_env(root / "venv"), timeout=540)
 
 
 def test_agents_extra_brings_nothing_heavy(lean_venv: Path) -> None:

@@ -58,7 +58,7 @@ from agents.drone.mavlink import (
     yaw_enu_to_ned,
     yaw_ned_to_enu,
 )
-from shared.bus import Bus, BusConfig, run_router
+from shared.bus import Bus, BusConfig
 from shared.keys import Keys
 from shared.messages import DronePlan, DroneSetpoint, MissionCommand, Pose
 
@@ -833,32 +833,6 @@ def test_a_lost_vehicle_heartbeat_stops_the_stream(caplog: pytest.LogCaptureFixt
 
 
 # --- on a real Zenoh router ------------------------------------------------------------------
-
-
-@pytest.fixture
-def router() -> Iterator[str]:
-    """A Zenoh router on a free loopback port, in a thread; always stopped."""
-    endpoint = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
-    stop, ready = threading.Event(), threading.Event()
-    failure: list[BaseException] = []
-
-    def target() -> None:
-        try:
-            run_router(BusConfig(mode="router", listen=(endpoint,), lease_ms=1000), stop, ready)
-        except BaseException as exc:  # surfaced below
-            failure.append(exc)
-            ready.set()
-
-    thread = threading.Thread(target=target, name="zenoh-router", daemon=True)
-    thread.start()
-    try:
-        assert ready.wait(10.0), "router did not start"
-        assert not failure, failure
-        yield endpoint
-    finally:
-        stop.set()
-        thread.join(10.0)
-        assert not thread.is_alive(), "router thread did not stop"
 
 
 @pytest.fixture

@@ -19,7 +19,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -42,11 +41,11 @@ from shared.bus import (
     Latest,
     MessageQueue,
     check_endpoint,
-    run_router,
     zenoh_config,
 )
 from shared.keys import Keys
 from shared.messages import DroneSetpoint, Pose, RobotCommand
+from sim.launcher import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy" / "zenoh"
@@ -220,12 +219,6 @@ def _client_file(pki: Pki, who: str, out: Path, verify_name: bool = True) -> Pat
     return _fill("client-tls.json5", out, files, edits)
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 def _port(endpoint: str) -> int:
     return int(endpoint.rsplit(":", 1)[1])
 
@@ -272,31 +265,6 @@ def router_process(config: Path, listen: str, log: Path) -> Iterator[subprocess.
         _stop(proc)
 
 
-@contextmanager
-def router_thread(cfg: BusConfig) -> Iterator[None]:
-    """:func:`shared.bus.run_router` in a thread until the block ends."""
-    stop, ready = threading.Event(), threading.Event()
-    failure: list[BaseException] = []
-
-    def target() -> None:
-        try:
-            run_router(cfg, stop, ready)
-        except BaseException as exc:  # surfaced below
-            failure.append(exc)
-            ready.set()
-
-    thread = threading.Thread(target=target, name="zenoh-router", daemon=True)
-    thread.start()
-    try:
-        assert ready.wait(10.0), "router did not start"
-        assert not failure, failure
-        yield
-    finally:
-        stop.set()
-        thread.join(10.0)
-        assert not thread.is_alive(), "router thread did not stop"
-
-
 @dataclass(frozen=True)
 class SecureRouter:
     """The secured router process and a client config for each identity."""
@@ -312,7 +280,7 @@ class SecureRouter:
 @pytest.fixture(scope="module")
 def secure_router(pki: Pki) -> Iterator[SecureRouter]:
     """The real ``swarmvlm router`` with router-tls.json5, on a free loopback port."""
-    endpoint = f"tls/127.0.0.1:{_free_port()}"
+    endpoint = f"tls/127.0.0.1:{free_port()}"
     config = _router_file(pki, pki.router, pki.folder / "router-tls.json5")
     clients = {
         who: _client_file(pki, who, pki.folder / f"client-{who}.json5") for who in pki.clients
@@ -496,7 +464,7 @@ def test_plain_router_config_runs_the_real_router(tmp_path: Path, keys: Keys) ->
     """router.json5 (REST plugin section included) is accepted by ``swarmvlm router``, whose
     zenoh-python runtime leaves the plugin section alone: clients meet through it."""
     config = DEPLOY / "router.json5"
-    listen = f"tcp/127.0.0.1:{_free_port()}"
+    listen = f"tcp/127.0.0.1:{free_port()}"
     # what the router process builds from the file and its flags
     resolved = BusConfig(mode="router", connect=(), listen=(listen,), config_file=str(config))
     conf = zenoh_config(resolved)
@@ -554,11 +522,11 @@ def test_clients_without_a_fleet_certificate_are_refused(
 
 
 def test_client_checks_the_name_in_the_router_certificate(
-    pki: Pki, tmp_path: Path, keys: Keys
+    pki: Pki, tmp_path: Path, keys: Keys, router_thread: Callable[[BusConfig], Any]
 ) -> None:
     """A router whose certificate names another host is refused by verify_name_on_connect
     (and accepted with the check off: the name is what fails). This router runs in-process."""
-    endpoint = f"tls/127.0.0.1:{_free_port()}"
+    endpoint = f"tls/127.0.0.1:{free_port()}"
     config = _router_file(pki, pki.misnamed_router, tmp_path / "router.json5")
     with router_thread(
         BusConfig(mode="router", connect=(), listen=(endpoint,), config_file=str(config))
