@@ -1,27 +1,42 @@
 """Bus overhead: the pose-to-command round trip through the agents, against a bare
 zenoh-python ping-pong through the same router, side by side in one run.
 
-    .venv/bin/python bench/bus_latency.py [--pings 1000] [--rounds 3] [--pin]
+    .venv/bin/python bench/bus_latency.py [--pings 1000] [--rounds 3] [--pin] [--trace]
 
 The round trip is what the world waits for each lockstep tick: from the moment the
-tick's messages start to go out (the drone's and the robot's poses, the lidar scan on
-scan ticks, the clock), to holding both agents' answers (the drone's setpoint and the
+tick's message starts to go out (both poses, the lidar scan on scan ticks, the clock, in one
+``WorldTick``), to holding both agents' answers (the drone's setpoint and the
 robot's command), with the real drone and robot agent processes computing in between
 (replica case4, the whole run). The baseline is a second process echoing 200-byte
 payloads, through the same router on the same machine, with the same publisher settings
-as the project's bus (express, no batching)."""
+as the project's bus (express, no batching), measured two ways:
+
+- back to back: the next ping as soon as the pong is in (the issue's baseline);
+- paced: between pings the pinging process computes for as long as the world does between
+  its ticks in the agents' run just before (the median gap, physics and bookkeeping), so
+  the echoing process sleeps between pings as the agents do. On a virtual machine a process
+  that has slept runs its first tens of microseconds from cold caches, so this is the
+  like-for-like baseline of a lockstep loop.
+
+Each round runs the three in turn (back-to-back, agents, paced), and the rounds are pooled.
+``--trace`` records the bus's events in every process (``shared.trace``) and prints where
+the round trip's time goes, hop by hop, for ticks with and without a scan.
+"""
 
 from __future__ import annotations
 
 import argparse
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import textwrap
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -45,7 +60,9 @@ def pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, int(q * len(xs)))]
 
 
-def bare_ping_pong(endpoint: str, n: int, express: bool = True) -> list[float]:
+def bare_ping_pong(endpoint: str, n: int, express: bool = True, gap_s: float = 0.0) -> list[float]:
+    """Round trips [s] of ``n`` pings (after 100 of warm-up); ``gap_s``: between a pong and
+    the next ping this process computes (spins) that long."""
     import zenoh
 
     pong = subprocess.Popen(
@@ -71,6 +88,10 @@ def bare_ping_pong(endpoint: str, n: int, express: bool = True) -> list[float]:
                 continue
             if i >= 100:  # warm-up
                 out.append(time.perf_counter() - t0)
+            if gap_s > 0:
+                until = time.perf_counter() + gap_s
+                while time.perf_counter() < until:
+                    pass
     finally:
         sub.undeclare()
         s.close()
@@ -78,9 +99,20 @@ def bare_ping_pong(endpoint: str, n: int, express: bool = True) -> list[float]:
     return out
 
 
-def agents_round_trip(endpoint: str, pin: bool = False) -> tuple[list[float], dict[str, object]]:
-    """The world's per-tick round trips [s] through both agent processes. ``pin``: the robot
-    agent alone on CPU 1; the drone agent and this process (the world) on CPU 0."""
+@dataclass
+class AgentsRun:
+    # the world's per-tick round trips [s], and whether the tick carried a scan
+    trips: list[float] = field(default_factory=list)
+    scans: list[bool] = field(default_factory=list)
+    # the world's time between holding one tick's answers and sending the next [s]
+    gaps: list[float] = field(default_factory=list)
+    summary: dict[str, object] = field(default_factory=dict)
+
+
+def agents_round_trip(endpoint: str, pin: bool = False) -> AgentsRun:
+    """One case4 run through both agent processes, the world in this process. ``pin``: the
+    robot agent alone on CPU 1; the drone agent and this process (the world) on CPU 0."""
+    from shared import trace
     from shared.bus import Bus, bus_config
     from shared.keys import Keys
     from sim.launcher import Stack, StackSpec
@@ -88,7 +120,7 @@ def agents_round_trip(endpoint: str, pin: bool = False) -> tuple[list[float], di
     from sim.world_node import WorldNode, WorldNodeConfig
 
     spec = StackSpec(scenario="case4", params="IV", endpoint=endpoint)
-    trips: list[float] = []
+    run = AgentsRun()
     with Stack(spec) as stack:
         drone = stack.start("drone")
         robot = stack.start("robot")
@@ -99,16 +131,78 @@ def agents_round_trip(endpoint: str, pin: bool = False) -> tuple[list[float], di
         keys = Keys()
         with Bus(bus_config("client", [endpoint], None, None), keys, "world") as bus:
             node = WorldNode(bus, keys, load_scenario("case4"), WorldNodeConfig())
-            await_ = node._await
+            await_, publish_state = node._await, node._publish_state
+            done = [0.0]
+
+            def timed_publish(tick: int | None, scan_due: bool, frame_due: bool) -> None:
+                publish_state(tick, scan_due, frame_due)
+                if tick is not None:
+                    if done[0]:
+                        run.gaps.append(node.burst_t0 - done[0])
+                    run.scans.append(scan_due)
 
             def timed_await(*a: object, **k: object) -> None:
                 await_(*a, **k)  # type: ignore[arg-type]
-                trips.append(time.perf_counter() - node.burst_t0)
+                done[0] = time.perf_counter()
+                trace.mark("answers in")
+                run.trips.append(done[0] - node.burst_t0)
 
             node._await = timed_await  # type: ignore[method-assign]
-            summary = node.run(threading.Event()) or {}
+            node._publish_state = timed_publish  # type: ignore[method-assign]
+            run.summary = node.run(threading.Event()) or {}
             node.close()
-    return trips, summary
+    return run
+
+
+# the robot's path through a tick, from the trace: (label, from event, to event); events are
+# "process: mark", the first of each in the tick's window
+HOPS = [
+    ("world encodes and puts the tick", "world: put tick", "world: sent tick"),
+    ("tick in transit, world -> router -> robot", "world: sent tick", "robot: rx tick"),
+    ("robot decodes and stores the tick", "robot: rx tick", "robot: stored tick"),
+    ("robot's control period (to its put)", "robot: stored tick", "robot: put cmd"),
+    ("robot encodes and puts the command", "robot: put cmd", "robot: sent cmd"),
+    ("command in transit, robot -> router -> world", "robot: sent cmd", "world: rx cmd"),
+    ("world decodes and stores the command", "world: rx cmd", "world: stored cmd"),
+    ("world's barrier sees it", "world: stored cmd", "world: answers in"),
+]
+
+
+def breakdown(trace_dir: Path, scans: list[bool]) -> list[tuple[str, float, float]]:
+    """Median [us] of each hop of ``HOPS`` over the traced ticks, without and with a scan."""
+    from shared import trace
+
+    marks = [
+        (t, f"{proc}: {event}")
+        for proc, rows in trace.read_dir(trace_dir).items()
+        for t, event in rows
+    ]
+    marks += [(t, f"world: {event}") for t, event in trace.events()]
+    marks.sort()
+    ticks: list[dict[str, int]] = []
+    current: dict[str, int] | None = None
+    for t, name in marks:
+        if name == "world: put tick":
+            current = {name: t}
+            ticks.append(current)
+        elif current is not None:
+            current.setdefault(name, t)
+            if name == "world: answers in":
+                current = None
+    # the world's trace holds every round's ticks; the files only this round's processes
+    ticks = [tk for tk in ticks if "robot: rx tick" in tk][-len(scans) :]
+    rows = []
+    for label, a, b in HOPS:
+        cols = []
+        for with_scan in (False, True):
+            xs = [
+                (tk[b] - tk[a]) / 1e3
+                for tk, sc in zip(ticks, scans[-len(ticks) :], strict=False)
+                if sc == with_scan and a in tk and b in tk
+            ]
+            cols.append(statistics.median(xs) if xs else float("nan"))
+        rows.append((label, cols[0], cols[1]))
+    return rows
 
 
 def main() -> None:
@@ -130,6 +224,11 @@ def main() -> None:
         action="store_true",
         help="Pin the robot agent to CPU 1, the drone agent and the world to CPU 0.",
     )
+    ap.add_argument(
+        "--trace",
+        action="store_true",
+        help="Trace the bus in every process and print the round trip hop by hop.",
+    )
     args = ap.parse_args()
     if args.compare_express:
         from sim.launcher import Stack, StackSpec
@@ -147,41 +246,68 @@ def main() -> None:
         return
     from sim.launcher import Stack, StackSpec
 
+    trace_dir: Path | None = None
+    if args.trace:
+        from shared import trace
+
+        if not trace.enabled():
+            # the bus reads the variable at import: start again with it set
+            tmp = tempfile.mkdtemp(prefix="swarmvlm-trace-")
+            os.environ[trace.ENV] = tmp
+            os.execv(sys.executable, [sys.executable, *sys.argv])
+        trace_dir = Path(os.environ[trace.ENV])
     spec = StackSpec()
     bare: list[float] = []
+    paced: list[float] = []
     trips: list[float] = []
-    rows: list[tuple[float, float]] = []
-    summary: dict[str, object] = {}
+    scans: list[bool] = []
+    rows: list[tuple[float, float, float, float]] = []
+    run = AgentsRun()
     with Stack(spec) as stack:
         stack.start("router")
         time.sleep(0.5)
-        # alternate the two, so that a slow spell of the machine falls on both alike
+        # alternate the three, so that a slow spell of the machine falls on all alike
         for _ in range(args.rounds):
             b = bare_ping_pong(spec.endpoint, args.pings)
-            a, summary = agents_round_trip(spec.endpoint, args.pin)
-            rows.append((pct(b, 0.5), pct(a, 0.5)))
+            run = agents_round_trip(spec.endpoint, args.pin)
+            gap = statistics.median(run.gaps)
+            p = bare_ping_pong(spec.endpoint, args.pings, gap_s=gap)
+            rows.append((pct(b, 0.5), pct(run.trips, 0.5), pct(p, 0.5), gap))
             bare += b
-            trips += a
+            paced += p
+            trips += run.trips
+            scans += run.scans
     print(f"machine: {platform.platform()}, python {platform.python_version()}")
-    for i, (b50, a50) in enumerate(rows, 1):
+    for i, (b50, a50, p50, gap) in enumerate(rows, 1):
         print(
-            f"round {i}: bare p50 {b50 * 1e6:.0f} us, agents p50 {a50 * 1e6:.0f} us, "
-            f"ratio {a50 / b50:.2f}x"
+            f"round {i}: bare p50 {b50 * 1e6:.0f} us, agents p50 {a50 * 1e6:.0f} us "
+            f"({a50 / b50:.2f}x), paced bare p50 {p50 * 1e6:.0f} us with a "
+            f"{gap * 1e3:.2f} ms gap ({a50 / p50:.2f}x)"
         )
+    no_scan = [t for t, sc in zip(trips, scans, strict=True) if not sc]
+    with_scan = [t for t, sc in zip(trips, scans, strict=True) if sc]
     print("| round trip (all rounds) | n | p50 us | p99 us |")
     print("|---|---|---|---|")
+    for label, xs in (
+        ("bare zenoh ping-pong (200 B), back to back", bare),
+        ("bare zenoh ping-pong (200 B), paced like the world's ticks", paced),
+        ("pose -> command through both agents", trips),
+        ("... ticks without a scan", no_scan),
+        ("... ticks with a scan", with_scan),
+    ):
+        print(f"| {label} | {len(xs)} | {pct(xs, 0.5) * 1e6:.0f} | {pct(xs, 0.99) * 1e6:.0f} |")
     print(
-        f"| bare zenoh ping-pong (200 B) | {len(bare)} | {pct(bare, 0.5) * 1e6:.0f} | "
-        f"{pct(bare, 0.99) * 1e6:.0f} |"
+        f"ratio of p50s: {pct(trips, 0.5) / pct(bare, 0.5):.2f}x the back-to-back ping-pong, "
+        f"{pct(trips, 0.5) / pct(paced, 0.5):.2f}x the paced one; last run success "
+        f"{run.summary.get('success')}, mean trip {statistics.mean(trips) * 1e6:.0f} us"
     )
-    print(
-        f"| pose -> command through both agents | {len(trips)} | "
-        f"{pct(trips, 0.5) * 1e6:.0f} | {pct(trips, 0.99) * 1e6:.0f} |"
-    )
-    print(
-        f"ratio of p50s: {pct(trips, 0.5) / pct(bare, 0.5):.2f}x; last run success "
-        f"{summary.get('success')}, mean trip {statistics.mean(trips) * 1e6:.0f} us"
-    )
+    if trace_dir is not None:
+        print("\nwhere the time goes (last round, median us per tick):")
+        print("| hop | no scan | scan |")
+        print("|---|---|---|")
+        for label, no, yes in breakdown(trace_dir, run.scans):
+            print(f"| {label} | {no:.0f} | {yes:.0f} |")
+        shutil.rmtree(trace_dir, ignore_errors=True)
 
 
 if __name__ == "__main__":

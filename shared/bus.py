@@ -11,8 +11,11 @@
         bus.publish(bus.keys.robot_cmd, command)
 
 Zenoh callbacks only decode and store (``latest``, ``queue``); logic runs in the caller's own
-loop. Everything a :class:`Bus` declares is undeclared, and its session closed, by ``close()``
-(a session left open with a callback subscriber can hang Python at exit).
+loop. The world's lockstep ticks can also skip the callback altogether
+(``world_inputs(direct=True)``): the agent's loop takes them off Zenoh's own channel and decodes
+them itself, which saves two thread hand-overs on the control loop's critical path.
+Everything a :class:`Bus` declares is undeclared, and its session closed, by ``close()`` (a
+session left open with a callback subscriber can hang Python at exit).
 
 Facts about zenoh 1.10 this module relies on (checked on 1.10.2):
 
@@ -51,6 +54,7 @@ from typing import Any, Generic, Literal, TypeVar
 import zenoh
 from pydantic import BaseModel
 
+from shared import trace
 from shared.keys import Keys
 from shared.messages import Clock, Decoder, LidarScan, ObstaclePoses, Pose, WorldTick, encode
 
@@ -62,6 +66,8 @@ MODES: tuple[Mode, ...] = ("client", "peer", "router")
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 DEFAULT_ROUTER_LISTEN = "tcp/127.0.0.1:7447"
 ENV_PREFIX = "SWARMVLM_ZENOH_"
+# bus events are marked for shared.trace (SWARMVLM_TRACE_DIR set at start-up)
+_TRACE = trace.enabled()
 # an error raised inside a user callback is logged at most once per key in this time [s]
 CALLBACK_ERROR_PERIOD_S = 5.0
 
@@ -437,12 +443,91 @@ class AliveSet:
             return self._cond.wait_for(lambda: not (names & self._present), timeout)
 
 
+class TickChannel:
+    """The world's lockstep ticks, taken off Zenoh's channel by the thread that calls
+    :meth:`receive`: no Python callback thread, no hand-over through a lock.
+
+    Each tick is decoded (a bad one dropped and counted, as everywhere) and stored in the
+    :class:`WorldInputs` holders by ``unpack``, on the caller's thread. Zenoh's channel keeps
+    the newest :data:`CAPACITY` ticks, so a slow reader never blocks Zenoh's own threads.
+    """
+
+    CAPACITY = 64
+
+    def __init__(
+        self, session: zenoh.Session, key: str, unpack: Callable[[WorldTick], None]
+    ) -> None:
+        self._session, self._key, self._unpack = session, key, unpack
+        self._decoder = Decoder(WorldTick, key)
+        self.subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(self.CAPACITY))
+        self._watched: set[int] = set()
+
+    def wake(self) -> None:
+        """Make a :meth:`receive` blocked on another thread return (an empty sample, put for
+        this session only: nothing goes on the wire)."""
+        try:
+            self._session.put(self._key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        except Exception:  # the session is closing: receive() returns by itself
+            logger.debug("waking the tick reader failed", exc_info=True)
+
+    def _watch(self, stop: threading.Event) -> None:
+        if id(stop) in self._watched:
+            return
+        self._watched.add(id(stop))
+
+        def wake_on_stop() -> None:
+            stop.wait()
+            self.wake()
+
+        threading.Thread(target=wake_on_stop, name="tick-wake", daemon=True).start()
+
+    def _take(self, sample: zenoh.Sample) -> bool:
+        payload = sample.payload.to_bytes()
+        if not payload:  # a wake-up
+            return False
+        if _TRACE:
+            trace.mark("rx tick")
+        msg = self._decoder(payload)
+        if msg is None:
+            return False
+        self._unpack(msg)
+        if _TRACE:
+            trace.mark("stored tick")
+        return True
+
+    def poll(self) -> bool:
+        """Store the ticks queued now, without waiting; True if there was one."""
+        got = False
+        try:
+            while (sample := self.subscriber.try_recv()) is not None:
+                got = self._take(sample) or got
+        except zenoh.ZError:  # the bus is closing
+            pass
+        return got
+
+    def receive(self, stop: threading.Event) -> bool:
+        """Block until the next tick is stored in the holders (True; any ticks queued behind it
+        are stored too, in order), or until ``stop`` is set or the bus closes (False)."""
+        self._watch(stop)
+        while not stop.is_set():
+            try:
+                got = self._take(self.subscriber.recv())
+            except zenoh.ZError:  # the channel is closed: the bus is closing
+                return False
+            if self.poll() or got:
+                return True
+        return False
+
+
 @dataclass(frozen=True)
 class WorldInputs:
     """What the world tells a process each tick, in holders fed from either of the world's two
     ways of sending it: one key each (realtime, and before the first tick) or one
     :class:`~shared.messages.WorldTick` (lockstep). A tick's parts are stored before its clock
-    is queued, so whoever wakes on the clock finds the rest in place."""
+    is queued, so whoever wakes on the clock finds the rest in place.
+
+    With ``ticks`` (``Bus.world_inputs(direct=True)``) lockstep ticks reach the holders only
+    through ``ticks.receive()``, on the reader's own thread."""
 
     clock: MessageQueue[Clock]
     drone_pose: Latest[Pose]
@@ -450,6 +535,7 @@ class WorldInputs:
     # None unless asked for
     scan: Latest[LidarScan] | None
     obstacles: Latest[ObstaclePoses] | None
+    ticks: TickChannel | None = None
 
 
 class _ErrorLog:
@@ -484,6 +570,8 @@ class Bus:
         self.cfg = cfg
         self.keys = keys
         self.name = name
+        if _TRACE:
+            trace.name_process(name)
         self._lock = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
         # subscribers and tokens, undeclared in reverse order on close
@@ -507,6 +595,8 @@ class Bus:
 
     def publish(self, key: str, msg: BaseModel) -> None:
         """Put ``msg`` on ``key`` as JSON."""
+        if _TRACE:
+            trace.mark("put " + key.rsplit("/", 1)[-1])
         payload = encode(msg)
         with self._lock:
             self._check_open()
@@ -525,18 +615,25 @@ class Bus:
                 )
                 self._publishers[key] = publisher
             publisher.put(payload)
+        if _TRACE:
+            trace.mark("sent " + key.rsplit("/", 1)[-1])
 
     def _subscribe(self, key: str, model: type[M], sink: Callable[[M], None], what: str) -> None:
         decoder = Decoder(model, key)
+        tail = key.rsplit("/", 1)[-1]
 
         def callback(sample: zenoh.Sample) -> None:
             # runs on a Zenoh thread: decode, hand over, never raise
             try:
                 if sample.kind != zenoh.SampleKind.PUT:
                     return
+                if _TRACE:
+                    trace.mark("rx " + tail)
                 msg = decoder(sample.payload.to_bytes())
                 if msg is not None:
                     sink(msg)
+                    if _TRACE:
+                        trace.mark("stored " + tail)
             except Exception:
                 self._errors.exception(key, what)
 
@@ -563,29 +660,37 @@ class Bus:
         """
         self._subscribe(key, model, callback, f"callback {getattr(callback, '__name__', '?')}")
 
-    def world_inputs(self, *, scan: bool = False, obstacles: bool = False) -> WorldInputs:
+    def world_inputs(
+        self, *, scan: bool = False, obstacles: bool = False, direct: bool = False
+    ) -> WorldInputs:
         """The clock and both poses (and the robot's scan and the movers, if asked), from the
-        world's own keys and from its lockstep ticks alike."""
+        world's own keys and from its lockstep ticks alike. ``direct``: lockstep ticks are
+        taken by the reader's own loop (``inputs.ticks.receive(stop)``), not by a callback."""
         keys = self.keys
-        inputs = WorldInputs(
-            clock=self.queue(keys.clock, Clock),
-            drone_pose=self.latest(keys.drone_pose, Pose),
-            robot_pose=self.latest(keys.robot_pose, Pose),
-            scan=self.latest(keys.robot_scan, LidarScan) if scan else None,
-            obstacles=self.latest(keys.obstacles, ObstaclePoses) if obstacles else None,
-        )
+        clock = self.queue(keys.clock, Clock)
+        drone_pose = self.latest(keys.drone_pose, Pose)
+        robot_pose = self.latest(keys.robot_pose, Pose)
+        scans = self.latest(keys.robot_scan, LidarScan) if scan else None
+        movers = self.latest(keys.obstacles, ObstaclePoses) if obstacles else None
 
         def unpack(tick: WorldTick) -> None:
-            inputs.drone_pose._put(tick.drone_pose)
-            inputs.robot_pose._put(tick.robot_pose)
-            if inputs.scan is not None and tick.scan is not None:
-                inputs.scan._put(tick.scan)
-            if inputs.obstacles is not None and tick.obstacles is not None:
-                inputs.obstacles._put(tick.obstacles)
-            inputs.clock._put(tick.clock)  # last: it wakes the reader
+            drone_pose._put(tick.drone_pose)
+            robot_pose._put(tick.robot_pose)
+            if scans is not None and tick.scan is not None:
+                scans._put(tick.scan)
+            if movers is not None and tick.obstacles is not None:
+                movers._put(tick.obstacles)
+            clock._put(tick.clock)  # last: it wakes the reader
 
-        self._subscribe(keys.world_tick, WorldTick, unpack, "unpacking a world tick")
-        return inputs
+        ticks: TickChannel | None = None
+        if direct:
+            with self._lock:
+                self._check_open()
+                ticks = TickChannel(self._session, keys.world_tick, unpack)
+                self._declared.append(ticks.subscriber)
+        else:
+            self._subscribe(keys.world_tick, WorldTick, unpack, "unpacking a world tick")
+        return WorldInputs(clock, drone_pose, robot_pose, scans, movers, ticks)
 
     def token(self, role: str, ident: str = "1") -> None:
         """Declare this process alive as ``role/ident`` until the bus closes."""

@@ -183,6 +183,71 @@ def test_world_inputs_hold_a_lockstep_tick_before_its_clock(router: str, keys: K
         assert got == _pose(77)
 
 
+def _bare_tick(n: int) -> WorldTick:
+    clock = Clock(tick=n, t=n / 48, dt=1 / 48, scan=False, frame=False, timing="lockstep")
+    return WorldTick(clock=clock, drone_pose=_pose(n), robot_pose=_pose(n))
+
+
+def test_direct_ticks_are_taken_by_the_reader_in_order(router: str, keys: Keys) -> None:
+    """``world_inputs(direct=True)``: no callback stores a tick; ``ticks.receive()`` takes it
+    off Zenoh's channel on the reader's thread, fills the holders before queueing the clock,
+    keeps ticks that queued up behind it, in order, and drops (and counts) garbage."""
+    stop = threading.Event()
+    with Bus(_client(router), keys, "sub") as sub, Bus(_client(router), keys, "pub") as pub:
+        world = sub.world_inputs(direct=True)
+        assert world.ticks is not None
+        # until the route exists: a receive in a thread, ticks put until it returns
+        first = threading.Thread(target=world.ticks.receive, args=(stop,))
+        first.start()
+        deadline = time.monotonic() + WAIT_S
+        while first.is_alive():
+            assert time.monotonic() < deadline, "no route within the wait"
+            pub.publish(keys.world_tick, _bare_tick(0))
+            first.join(0.05)
+        time.sleep(0.3)  # let the warm-up ticks still in flight land
+        while world.ticks.subscriber.try_recv() is not None:
+            pass
+        world.clock.drain()
+        time.sleep(0.2)
+        assert world.clock.get(timeout=0.0) is None  # nothing is stored without receive()
+        before = drop_counts().get(keys.world_tick, 0)
+        pub.session.put(keys.world_tick, b"\xff\x00garbage")
+        for n in range(1, 4):
+            pub.publish(keys.world_tick, _bare_tick(n))
+        time.sleep(0.3)  # all three queued behind the garbage
+        assert world.ticks.receive(stop)
+        assert [c.tick for c in world.clock.drain()] == [1, 2, 3]
+        assert world.robot_pose.get() == _pose(3)
+        assert drop_counts()[keys.world_tick] == before + 1
+        pub.publish(keys.world_tick, _bare_tick(4))
+        assert world.ticks.receive(stop)
+        assert world.clock.get(timeout=0.0) is not None and world.drone_pose.get() == _pose(4)
+
+
+def test_direct_tick_reader_returns_on_stop_and_on_close(router: str, keys: Keys) -> None:
+    """A reader blocked in ``receive`` returns False soon after its stop event is set from
+    another thread (a signal handler, in an agent) and when its bus is closed."""
+    with Bus(_client(router), keys, "sub") as sub:
+        ticks = sub.world_inputs(direct=True).ticks
+        assert ticks is not None
+        stop = threading.Event()
+        threading.Timer(0.2, stop.set).start()
+        t0 = time.monotonic()
+        assert ticks.receive(stop) is False
+        assert time.monotonic() - t0 < 1.0
+        assert ticks.receive(stop) is False  # already stopped: at once
+    sub = Bus(_client(router), keys, "sub2")
+    ticks = sub.world_inputs(direct=True).ticks
+    assert ticks is not None
+    result: list[bool] = []
+    reader = threading.Thread(target=lambda: result.append(ticks.receive(threading.Event())))
+    reader.start()
+    time.sleep(0.2)
+    sub.close()
+    reader.join(WAIT_S)
+    assert not reader.is_alive() and result == [False]
+
+
 def test_malformed_bytes_are_dropped_and_counted(router: str, keys: Keys) -> None:
     with Bus(_client(router), keys, "sub") as sub, Bus(_client(router), keys, "pub") as pub:
         latest = sub.latest(keys.robot_pose, Pose)

@@ -91,7 +91,9 @@ class DroneNode:
         self.bus, self.keys, self.cfg = bus, keys, cfg
         self.alive = bus.alive()
         self.map = bus.latest(keys.tall_map, TallMap)
-        world = bus.world_inputs()
+        # lockstep ticks straight off Zenoh's channel, on the control loop's own thread
+        world = bus.world_inputs(direct=cfg.timing == "lockstep")
+        self.tick_channel = world.ticks
         self.drone_pose, self.robot_pose, self.clock = (
             world.drone_pose,
             world.robot_pose,
@@ -110,6 +112,8 @@ class DroneNode:
         deadline = time.monotonic() + self.cfg.startup_timeout_s
         while not stop.is_set() and time.monotonic() < deadline:
             m = self.map.wait(timeout=0.2)
+            if self.tick_channel is not None:  # joining a lockstep run under way
+                self.tick_channel.poll()
             pose = self.drone_pose.wait(timeout=0.2)
             if m is not None and pose is not None and m.goal is not None:
                 arena, tall = tall_from_map(m)
@@ -236,6 +240,8 @@ class DroneNode:
 
     def _run_lockstep(self, stop: threading.Event) -> None:
         while not stop.is_set():
+            if self.tick_channel is not None and not self.tick_channel.receive(stop):
+                break
             clk = self.clock.get(timeout=0.2)
             if clk is None:
                 continue

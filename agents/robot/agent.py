@@ -157,6 +157,7 @@ class RobotAgent:
             scan.max_range,
             self.cfg.links,
             exclude=mapped,
+            points=(pts, valid),
         )
         tracks = self.obstacles.update(scan.t, clusters)
         self._delta = self.links.update(

@@ -107,7 +107,9 @@ class RobotNode:
         self.bus, self.keys, self.cfg = bus, keys, cfg
         self.alive = bus.alive()
         self.map = bus.latest(keys.tall_map, TallMap)
-        world = bus.world_inputs(scan=True)
+        # lockstep ticks straight off Zenoh's channel, on the control loop's own thread
+        world = bus.world_inputs(scan=True, direct=cfg.timing == "lockstep")
+        self.tick_channel = world.ticks
         assert world.scan is not None
         self.pose, self.drone_pose, self.scan, self.clock = (
             world.robot_pose,
@@ -344,6 +346,8 @@ class RobotNode:
         self.bus.token("robot", self.keys.robot_id)
         if self.cfg.timing == "lockstep":
             while not stop.is_set():
+                if self.tick_channel is not None and not self.tick_channel.receive(stop):
+                    break
                 clk = self.clock.get(timeout=0.2)
                 if clk is None:
                     continue

@@ -101,39 +101,42 @@ def cluster_scan(
     max_range: float,
     cfg: ObstacleLinkConfig,
     exclude: NDArray[np.bool_] | None = None,
+    points: tuple[FloatArray, NDArray[np.bool_]] | None = None,
 ) -> list[Cluster]:
     """Group a 2-D scan (beam ``angles`` [rad, body], ``ranges`` [m]) into obstacles.
 
     ``exclude`` (N,) marks beams whose return is known to be something else (a wall, a
     mapped tall obstacle): a group holding any of them is dropped before its geometry
-    is worked out, as ``is_mapped`` would drop it afterwards.
+    is worked out, as ``is_mapped`` would drop it afterwards. ``points``: the scan's
+    :func:`scan_points`, where the caller has them already.
     """
-    pts, valid = scan_points(np.asarray(origin_w, dtype=float), yaw, angles, ranges, max_range)
+    origin = np.asarray(origin_w, dtype=float)
+    pts, valid = scan_points(origin, yaw, angles, ranges, max_range) if points is None else points
     n = len(ranges)
     if not np.any(valid):
         return []
     # Walk round the scan starting at an invalid beam or a jump, so wrap-around joins.
-    jumps = np.ones(n, dtype=bool)
     nxt = np.roll(np.arange(n), -1)
     close = valid & valid[nxt] & (np.linalg.norm(pts - pts[nxt], axis=1) <= cfg.cluster_gap)
     jumps = ~close  # beam i does not connect to beam i+1
-    if np.all(~jumps):
-        start = 0
-    else:
-        start = int(np.argmax(jumps)) + 1
+    start = 0 if not np.any(jumps) else int(np.argmax(jumps)) + 1
     order = (start + np.arange(n)) % n
     group_id = np.concatenate([[0], np.cumsum(jumps[order][:-1])])
     keep = valid[order]
     ids, beams = group_id[keep], order[keep]
-    groups = np.split(beams, np.flatnonzero(np.diff(ids)) + 1) if len(beams) else []
+    if not len(beams):
+        return []
+    # the groups as runs [first, end) of ``beams``; small or excluded ones never get further
+    bounds = np.flatnonzero(np.diff(ids)) + 1
+    firsts = np.concatenate([[0], bounds])
+    ends = np.concatenate([bounds, [len(beams)]])
+    wanted = ends - firsts >= cfg.min_points
     if exclude is not None:
-        groups = [g for g in groups if not np.any(exclude[g])]
+        excluded = np.add.reduceat(exclude[beams].astype(np.int64), firsts) > 0
+        wanted &= ~excluded
     out: list[Cluster] = []
-    origin = np.asarray(origin_w, dtype=float)
-    for g in groups:
-        if len(g) < cfg.min_points:
-            continue
-        p = pts[g]
+    for i0, i1 in zip(firsts[wanted].tolist(), ends[wanted].tolist(), strict=True):
+        p = pts[beams[i0:i1]]
         d = np.linalg.norm(p - origin, axis=1)
         nearest = p[int(np.argmin(d))]
         u = nearest - origin

@@ -45,11 +45,24 @@ class SafetyConfig:
             raise ValueError("safety clearance, horizon and samples must be positive")
 
 
+def rollout_times(horizon: float, samples: int) -> FloatArray:
+    """The ``samples`` times [s] in (0, horizon] at which :func:`rollout` gives poses."""
+    t: FloatArray = np.linspace(horizon / samples, horizon, samples)
+    return t
+
+
 def rollout(
-    pos_w: FloatArray, yaw: float, v: float, w: float, horizon: float, samples: int
+    pos_w: FloatArray,
+    yaw: float,
+    v: float,
+    w: float,
+    horizon: float,
+    samples: int,
+    times: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray]:
-    """Unicycle poses at ``samples`` times in (0, horizon]: positions (K, 2), yaws (K,)."""
-    t = np.linspace(horizon / samples, horizon, samples)
+    """Unicycle poses at ``samples`` times in (0, horizon]: positions (K, 2), yaws (K,).
+    ``times``: :func:`rollout_times` of the same horizon and samples, computed once."""
+    t = rollout_times(horizon, samples) if times is None else times
     yaws = yaw + w * t
     if abs(w) < 1e-6:
         xs = pos_w[0] + v * t * math.cos(yaw)
@@ -61,21 +74,29 @@ def rollout(
     return np.stack([xs, ys], axis=1), yaws
 
 
+def footprint_distances(
+    positions: FloatArray, yaws: FloatArray, points_w: FloatArray, footprint: Footprint
+) -> FloatArray:
+    """Signed distance [m] from each point (N,) to the footprint at each pose (K,): (K, N)."""
+    rel = points_w[None, :, :] - positions[:, None, :]
+    c = np.cos(yaws)[:, None]
+    s = np.sin(yaws)[:, None]
+    rx, ry = rel[:, :, 0], rel[:, :, 1]
+    qx = np.abs(rx * c + ry * s) - footprint.half_length
+    qy = np.abs(-rx * s + ry * c) - footprint.half_width
+    d: FloatArray = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(
+        np.maximum(qx, qy), 0.0
+    )
+    return d
+
+
 def footprint_clearance(
     positions: FloatArray, yaws: FloatArray, points_w: FloatArray, footprint: Footprint
 ) -> float:
     """Smallest distance [m] from the points (N, 2) to the footprint at any pose (K,)."""
     if len(points_w) == 0:
         return math.inf
-    rel = points_w[None, :, :] - positions[:, None, :]
-    c = np.cos(yaws)[:, None]
-    s = np.sin(yaws)[:, None]
-    lx = rel[:, :, 0] * c + rel[:, :, 1] * s
-    ly = -rel[:, :, 0] * s + rel[:, :, 1] * c
-    qx = np.abs(lx) - footprint.half_length
-    qy = np.abs(ly) - footprint.half_width
-    d = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(np.maximum(qx, qy), 0.0)
-    return float(np.min(d))
+    return float(np.min(footprint_distances(positions, yaws, points_w, footprint)))
 
 
 class SafetyLayer:
@@ -84,11 +105,13 @@ class SafetyLayer:
         self.cfg = cfg
         self.interventions = 0
         self.last_clearance = math.inf
+        self._times = rollout_times(cfg.horizon_s, cfg.samples)
+        self._half_diagonal = footprint.half_diagonal
 
     def predicted_clearance(
         self, pos_w: FloatArray, yaw: float, v: float, w: float, points_w: FloatArray
     ) -> float:
-        poses, yaws = rollout(pos_w, yaw, v, w, self.cfg.horizon_s, self.cfg.samples)
+        poses, yaws = rollout(pos_w, yaw, v, w, self.cfg.horizon_s, self.cfg.samples, self._times)
         return footprint_clearance(poses, yaws, points_w, self.footprint)
 
     def filter(
@@ -97,25 +120,34 @@ class SafetyLayer:
         """The command to send: ``(v, omega, intervened)``."""
         cfg = self.cfg
         pts = np.asarray(points_w, dtype=float).reshape(-1, 2)
-        reach = self.footprint.half_diagonal + abs(v) * cfg.horizon_s + 0.3
-        sweep = (abs(v) + abs(w) * self.footprint.half_diagonal) * cfg.horizon_s
+        half_diagonal = self._half_diagonal
+        reach = half_diagonal + abs(v) * cfg.horizon_s + 0.3
+        sweep = (abs(v) + abs(w) * half_diagonal) * cfg.horizon_s
         if len(pts):
             d_centre = np.linalg.norm(pts - pos_w, axis=1)
             # no point within reach of any pose over the horizon: nothing to check (the
             # reported clearance is then a lower bound from the centre distances)
-            lower = float(np.min(d_centre)) - self.footprint.half_diagonal
+            lower = float(np.min(d_centre)) - half_diagonal
             if lower - sweep > cfg.min_clearance:
                 self.last_clearance = lower
                 return v, w, False
             pts = pts[d_centre < reach]
-        now = footprint_clearance(
-            np.asarray(pos_w, dtype=float)[None, :], np.array([yaw]), pts, self.footprint
-        )
+        # the pose now and the rollout's poses in one evaluation: row 0 is now
+        poses, yaws = rollout(pos_w, yaw, v, w, cfg.horizon_s, cfg.samples, self._times)
+        if len(pts) == 0:
+            now = predicted = math.inf
+        else:
+            d = footprint_distances(
+                np.vstack([np.asarray(pos_w, dtype=float)[None, :], poses]),
+                np.concatenate([[yaw], yaws]),
+                pts,
+                self.footprint,
+            )
+            now, predicted = float(np.min(d[0])), float(np.min(d[1:]))
         self.last_clearance = now
-        # nothing can come within min_clearance in the horizon: skip the rollout
+        # nothing can come within min_clearance in the horizon (the rollout is not needed)
         if now - sweep > cfg.min_clearance:
             return v, w, False
-        predicted = self.predicted_clearance(pos_w, yaw, v, w, pts)
         if predicted >= cfg.min_clearance or predicted >= now:
             return v, w, False
         candidates: list[tuple[float, float]] = [(v * s, w) for s in cfg.speed_scales]
