@@ -228,13 +228,15 @@ class RobotNode:
         pos = np.array(pose.position[:2])
         self._take_plans()
         if tick is not None:
+            # the drone's plan of the tick before; at tick 0 there is none, whatever may have
+            # come in already (the drone's plan of tick 0 wins that race only sometimes, and a
+            # lockstep run must not depend on it)
             plan = self._plans.get(tick - 1)
             if plan is None and tick > 0:
                 plan = self._wait_plan(tick - 1)
-            if plan is None:
-                if tick > 0:
+                if plan is None:
                     self._miss("drone plan", tick)
-                plan = self._latest_plan
+                    plan = self._latest_plan
         else:
             plan = self._latest_plan
         drone = self.drone_pose.get()
