@@ -31,7 +31,7 @@ def main() -> None:
     args = ap.parse_args()
     family = load_scenario(args.scenario).family
     rows: dict[str, list[float]] = {"sim": [], "up (no camera)": [], "up (camera 1 Hz)": []}
-    same = True
+    same = {"up (no camera)": 0, "up (camera 1 Hz)": 0}
     startup: list[float] = []
     for _ in range(args.repeats):
         s = run_scenario(load_scenario(args.scenario))
@@ -41,7 +41,7 @@ def main() -> None:
             assert u is not None
             rows[label].append(u["realtime_factor"])
             startup.append(u["stack_wall_time_s"] - u["wall_time_s"])
-            same &= (
+            same[label] += (
                 u["drone_path_m"] == s["drone_path_m"] and u["robot_path_m"] == s["robot_path_m"]
             )
     print(f"machine: {platform.platform()}, python {platform.python_version()}")
@@ -51,7 +51,8 @@ def main() -> None:
         print(f"| {label} | {statistics.median(xs):.1f} | {min(xs):.1f} | {max(xs):.1f} |")
     print(
         f"stack start-up and shutdown (median): {statistics.median(startup):.1f} s; "
-        f"stack paths identical to sim's in every run: {same}"
+        "stack paths identical to sim's: "
+        + ", ".join(f"{label} {n} of {args.repeats}" for label, n in same.items())
     )
 
 
