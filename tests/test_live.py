@@ -44,12 +44,15 @@ def _advertised(ws: ClientConnection, topics: set[str]) -> dict[str, dict[str, A
     return seen
 
 
-def _message(ws: ClientConnection, sub_id: int) -> tuple[int, bytes]:
-    """The next MessageData frame of subscription ``sub_id``: (log time [ns], payload)."""
-    deadline = time.monotonic() + WAIT_S
+def _message(ws: ClientConnection, sub_id: int, wait_s: float = WAIT_S) -> tuple[int, bytes]:
+    """The next MessageData frame of subscription ``sub_id``: (log time [ns], payload);
+    TimeoutError when none comes within ``wait_s``."""
+    deadline = time.monotonic() + wait_s
     while True:
-        assert time.monotonic() < deadline, "no message within the wait"
-        msg = ws.recv(timeout=WAIT_S)
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise TimeoutError(f"no message of subscription {sub_id} within {wait_s} s")
+        msg = ws.recv(timeout=left)
         if isinstance(msg, bytes) and msg[0] == 0x01:
             sid, stamp = struct.unpack_from("<IQ", msg, 1)
             if sid == sub_id:
@@ -80,10 +83,10 @@ def test_channels_are_advertised_and_messages_arrive_stamped_with_sim_time() -> 
             deadline = time.monotonic() + WAIT_S
             got: tuple[int, bytes] | None = None
             while got is None:  # the subscription lands asynchronously: send until it is in
-                assert time.monotonic() < deadline
+                assert time.monotonic() < deadline, "the subscription never landed"
                 live.write("/robot/pose", 2.5, sent)
                 try:
-                    got = _message(ws, 1)
+                    got = _message(ws, 1, wait_s=0.2)
                 except TimeoutError:
                     continue
             stamp, payload = got
