@@ -460,7 +460,8 @@ class TickChannel:
         self._session, self._key, self._unpack = session, key, unpack
         self._decoder = Decoder(WorldTick, key)
         self.subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(self.CAPACITY))
-        self._watched: set[int] = set()
+        # the stop events a thread already watches (kept, so that an id is never reused)
+        self._watched: set[threading.Event] = set()
 
     def wake(self) -> None:
         """Make a :meth:`receive` blocked on another thread return (an empty sample, put for
@@ -471,9 +472,9 @@ class TickChannel:
             logger.debug("waking the tick reader failed", exc_info=True)
 
     def _watch(self, stop: threading.Event) -> None:
-        if id(stop) in self._watched:
+        if stop in self._watched:
             return
-        self._watched.add(id(stop))
+        self._watched.add(stop)
 
         def wake_on_stop() -> None:
             stop.wait()
