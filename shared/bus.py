@@ -460,7 +460,7 @@ class TickChannel:
         self._session, self._key, self._unpack = session, key, unpack
         self._decoder = Decoder(WorldTick, key)
         self.subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(self.CAPACITY))
-        # the stop events a thread already watches (kept, so that an id is never reused)
+        # the stop events that already have a thread to wake this reader when they are set
         self._watched: set[threading.Event] = set()
 
     def wake(self) -> None:
