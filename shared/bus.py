@@ -11,9 +11,11 @@
         bus.publish(bus.keys.robot_cmd, command)
 
 Zenoh callbacks only decode and store (``latest``, ``queue``); logic runs in the caller's own
-loop. The world's lockstep ticks can also skip the callback altogether
-(``world_inputs(direct=True)``): the agent's loop takes them off Zenoh's own channel and decodes
-them itself, which saves two thread hand-overs on the control loop's critical path.
+loop. What a lockstep loop waits for each tick skips the callback altogether (a
+:class:`DirectChannel`: ``world_inputs(direct=True)`` for the agents' ticks,
+``latest(..., direct=True)`` for the world's answers): the loop takes it off Zenoh's own channel
+and decodes it itself, which saves a thread wake-up and a hand-over through a lock per message on
+the critical path.
 Everything a :class:`Bus` declares is undeclared, and its session closed, by ``close()`` (a
 session left open with a callback subscriber can hang Python at exit).
 
@@ -315,10 +317,14 @@ def open_session(cfg: BusConfig, name: str) -> zenoh.Session:
 class Latest(Generic[M]):
     """The newest message received on a key, its receipt time and how many have come.
 
-    Filled by a Zenoh callback; read from any thread.
+    Filled by a Zenoh callback and read from any thread; or, with ``channel`` (``Bus.latest(...,
+    direct=True)``), filled only when its reader takes the messages off the channel
+    (``channel.poll()``, ``receive()``, ``wait_until()``) on its own thread.
     """
 
     def __init__(self) -> None:
+        # the channel whose reader fills this holder, None when a callback does
+        self.channel: DirectChannel[M] | None = None
         self._cond = threading.Condition()
         self._msg: M | None = None
         # time.monotonic() at receipt [s]
@@ -443,33 +449,86 @@ class AliveSet:
             return self._cond.wait_for(lambda: not (names & self._present), timeout)
 
 
-class TickChannel:
-    """The world's lockstep ticks, taken off Zenoh's channel by the thread that calls
-    :meth:`receive`: no Python callback thread, no hand-over through a lock.
+class _Rechecks:
+    """One daemon thread that wakes the :meth:`DirectChannel.wait_until` calls that have
+    blocked for their ``recheck_s``, so that each re-checks its give-up condition (a deadline,
+    a liveliness token, a stop event). Arming and disarming a wait only edit a dict: the thread
+    is never woken for them, so a wait that ends in time costs no thread hand-over."""
 
-    Each tick is decoded (a bad one dropped and counted, as everywhere) and stored in the
-    :class:`WorldInputs` holders by ``unpack``, on the caller's thread. Zenoh's channel keeps
-    the newest :data:`CAPACITY` ticks, so a slow reader never blocks Zenoh's own threads.
+    PERIOD_S = 0.01
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        # armed waits: id -> (channel, when it is next woken [monotonic s], recheck_s)
+        self._waits: dict[int, tuple[DirectChannel[Any], float, float]] = {}
+        self._thread: threading.Thread | None = None
+
+    def arm(self, channel: DirectChannel[Any], recheck_s: float) -> int:
+        with self._lock:
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="bus-recheck", daemon=True)
+                self._thread.start()
+            token = id(channel)
+            self._waits[token] = (channel, time.monotonic() + recheck_s, recheck_s)
+            return token
+
+    def disarm(self, token: int) -> None:
+        with self._lock:
+            self._waits.pop(token, None)
+
+    def _run(self) -> None:
+        while True:
+            time.sleep(self.PERIOD_S)
+            now = time.monotonic()
+            due: list[DirectChannel[Any]] = []
+            with self._lock:
+                for token, (channel, when, recheck_s) in list(self._waits.items()):
+                    if when <= now:
+                        due.append(channel)
+                        self._waits[token] = (channel, now + recheck_s, recheck_s)
+            for channel in due:
+                channel.wake()
+
+
+_RECHECKS = _Rechecks()
+
+
+class DirectChannel(Generic[M]):
+    """The messages of one key, taken off Zenoh's own channel by the thread that waits for
+    them: no Python callback thread, no hand-over through a lock. This is how the lockstep
+    loops take what they wait for each tick (an agent its ``WorldTick``, the world its
+    agents' answers), each hand-over saved being a thread wake-up on the critical path.
+
+    Each message is decoded (a bad one dropped and counted, as everywhere) and handed to
+    ``sink`` on the reader's thread. Zenoh's channel keeps the newest ``capacity`` samples, so
+    a slow reader never blocks Zenoh's own threads. An empty sample, put for this session
+    alone, is a wake-up (:meth:`wake`); nothing empty is ever a message.
     """
 
     CAPACITY = 64
 
     def __init__(
-        self, session: zenoh.Session, key: str, unpack: Callable[[WorldTick], None]
+        self,
+        session: zenoh.Session,
+        key: str,
+        model: type[M],
+        sink: Callable[[M], None],
+        capacity: int = CAPACITY,
     ) -> None:
-        self._session, self._key, self._unpack = session, key, unpack
-        self._decoder = Decoder(WorldTick, key)
-        self.subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(self.CAPACITY))
+        self._session, self._key, self._sink = session, key, sink
+        self._decoder = Decoder(model, key)
+        self._rx, self._stored = "rx " + key.rsplit("/", 1)[-1], "stored " + key.rsplit("/", 1)[-1]
+        self.subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
         # the stop events that already have a thread to wake this reader when they are set
         self._watched: set[threading.Event] = set()
 
     def wake(self) -> None:
-        """Make a :meth:`receive` blocked on another thread return (an empty sample, put for
-        this session only: nothing goes on the wire)."""
+        """Make a :meth:`receive` or :meth:`wait_until` blocked on another thread look again
+        (an empty sample, put for this session only: nothing goes on the wire)."""
         try:
             self._session.put(self._key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
-        except Exception:  # the session is closing: receive() returns by itself
-            logger.debug("waking the tick reader failed", exc_info=True)
+        except Exception:  # the session is closing: the reader returns by itself
+            logger.debug("waking the reader of %s failed", self._key, exc_info=True)
 
     def _watch(self, stop: threading.Event) -> None:
         if stop in self._watched:
@@ -480,24 +539,24 @@ class TickChannel:
             stop.wait()
             self.wake()
 
-        threading.Thread(target=wake_on_stop, name="tick-wake", daemon=True).start()
+        threading.Thread(target=wake_on_stop, name="bus-wake", daemon=True).start()
 
     def _take(self, sample: zenoh.Sample) -> bool:
         payload = sample.payload.to_bytes()
         if not payload:  # a wake-up
             return False
         if _TRACE:
-            trace.mark("rx tick")
+            trace.mark(self._rx)
         msg = self._decoder(payload)
         if msg is None:
             return False
-        self._unpack(msg)
+        self._sink(msg)
         if _TRACE:
-            trace.mark("stored tick")
+            trace.mark(self._stored)
         return True
 
     def poll(self) -> bool:
-        """Store the ticks queued now, without waiting; True if there was one."""
+        """Store the messages queued now, without waiting; True if there was one."""
         got = False
         try:
             while (sample := self.subscriber.try_recv()) is not None:
@@ -507,8 +566,8 @@ class TickChannel:
         return got
 
     def receive(self, stop: threading.Event) -> bool:
-        """Block until the next tick is stored in the holders (True; any ticks queued behind it
-        are stored too, in order), or until ``stop`` is set or the bus closes (False)."""
+        """Block until the next message is stored (True; any queued behind it are stored too,
+        in order), or until ``stop`` is set or the bus closes (False)."""
         self._watch(stop)
         while not stop.is_set():
             try:
@@ -518,6 +577,29 @@ class TickChannel:
             if self.poll() or got:
                 return True
         return False
+
+    def wait_until(
+        self, done: Callable[[], bool], give_up: Callable[[], bool], recheck_s: float = 0.05
+    ) -> bool:
+        """Store what comes, in order, until ``done()`` holds (True), or until ``give_up()``
+        holds (False). ``done`` is tested after each message, ``give_up`` before blocking and
+        then at least every ``recheck_s`` seconds while no message comes; a closed bus gives up.
+        """
+        self.poll()
+        if done():
+            return True
+        token = _RECHECKS.arm(self, recheck_s)
+        try:
+            while not give_up():
+                try:
+                    sample = self.subscriber.recv()
+                except zenoh.ZError:
+                    return False
+                if self._take(sample) and done():
+                    return True
+            return False
+        finally:
+            _RECHECKS.disarm(token)
 
 
 @dataclass(frozen=True)
@@ -536,7 +618,7 @@ class WorldInputs:
     # None unless asked for
     scan: Latest[LidarScan] | None
     obstacles: Latest[ObstaclePoses] | None
-    ticks: TickChannel | None = None
+    ticks: DirectChannel[WorldTick] | None = None
 
 
 class _ErrorLog:
@@ -642,11 +724,24 @@ class Bus:
             self._check_open()
             self._declared.append(self._session.declare_subscriber(key, callback))
 
-    def latest(self, key: str, model: type[M]) -> Latest[M]:
-        """The newest ``model`` message on ``key``, kept up to date."""
+    def latest(self, key: str, model: type[M], *, direct: bool = False) -> Latest[M]:
+        """The newest ``model`` message on ``key``, kept up to date by a callback; ``direct``:
+        by whoever reads ``latest.channel`` (a :class:`DirectChannel`), on their own thread."""
         latest: Latest[M] = Latest()
-        self._subscribe(key, model, latest._put, "storing the latest message")
+        if direct:
+            latest.channel = self.direct(key, model, latest._put)
+        else:
+            self._subscribe(key, model, latest._put, "storing the latest message")
         return latest
+
+    def direct(self, key: str, model: type[M], sink: Callable[[M], None]) -> DirectChannel[M]:
+        """A :class:`DirectChannel` on ``key``: its reader decodes each ``model`` message and
+        hands it to ``sink`` on its own thread."""
+        with self._lock:
+            self._check_open()
+            channel = DirectChannel(self._session, key, model, sink)
+            self._declared.append(channel.subscriber)
+        return channel
 
     def queue(self, key: str, model: type[M], maxsize: int = 1000) -> MessageQueue[M]:
         """Every ``model`` message on ``key``, in order (the oldest dropped when full)."""
@@ -683,12 +778,9 @@ class Bus:
                 movers._put(tick.obstacles)
             clock._put(tick.clock)  # last: it wakes the reader
 
-        ticks: TickChannel | None = None
+        ticks: DirectChannel[WorldTick] | None = None
         if direct:
-            with self._lock:
-                self._check_open()
-                ticks = TickChannel(self._session, keys.world_tick, unpack)
-                self._declared.append(ticks.subscriber)
+            ticks = self.direct(keys.world_tick, WorldTick, unpack)
         else:
             self._subscribe(keys.world_tick, WorldTick, unpack, "unpacking a world tick")
         return WorldInputs(clock, drone_pose, robot_pose, scans, movers, ticks)

@@ -22,13 +22,14 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from shared.bus import Bus
+from shared.bus import Bus, Latest
 from shared.keys import Keys
 from shared.messages import (
     Ack,
@@ -95,11 +96,14 @@ class WorldNode:
     def __init__(self, bus: Bus, keys: Keys, scenario: Scenario, cfg: WorldNodeConfig) -> None:
         self.bus, self.keys, self.scenario, self.cfg = bus, keys, scenario, cfg
         self.alive = bus.alive()
-        self.setpoint = bus.latest(keys.drone_setpoint, DroneSetpoint)
-        self.command = bus.latest(keys.robot_cmd, RobotCommand)
-        self.ack = bus.latest(keys.camera_ack, Ack)
+        # in lockstep the barrier's answers are taken off Zenoh's channels by the run loop
+        # itself (Bus.latest(direct=True)): no callback thread between an answer and the barrier
+        direct = cfg.timing == "lockstep"
+        self.setpoint = bus.latest(keys.drone_setpoint, DroneSetpoint, direct=direct)
+        self.command = bus.latest(keys.robot_cmd, RobotCommand, direct=direct)
+        self.ack = bus.latest(keys.camera_ack, Ack, direct=direct)
         self.params = bus.latest(keys.params_active, ActiveParamsMsg)
-        self.perception_ack = bus.latest(keys.perception_ack, Ack)
+        self.perception_ack = bus.latest(keys.perception_ack, Ack, direct=direct)
         self.perceived = bus.queue(keys.params_perception, PerceptionParams)
         # what perception answered, and when the robot adopted a perceived case
         self._perception: dict[str, Any] = {"answers": 0, "last": None, "adopted": None}
@@ -114,6 +118,8 @@ class WorldNode:
         self._last_cmd_tick: int | None = None
         # perf_counter() when the last tick's messages started to go out (benchmarks)
         self.burst_t0 = 0.0
+        # the run's stop event (run() sets it): the barrier gives up on it too
+        self._stop = threading.Event()
 
     # ----------------------------------------------------------------- publish
     def _publish_static(self, force: bool = False) -> None:
@@ -228,32 +234,44 @@ class WorldNode:
     # ----------------------------------------------------------------- barrier
     def _await(self, tick: int, frame_due: bool) -> None:
         deadline = time.monotonic() + self.cfg.barrier_timeout_s
-        waits: list[tuple[str, Any, str]] = [
+        waits: list[tuple[str, Latest[Any], str]] = [
             ("drone", self.setpoint, self.keys.drone_id),
             ("robot", self.command, self.keys.robot_id),
+            ("camera", self.ack, "1"),
+            ("perception", self.perception_ack, "1"),
         ]
-        if frame_due:
-            waits.append(("camera", self.ack, "1"))
-            waits.append(("perception", self.perception_ack, "1"))
+        for _, latest, _ in waits:  # every holder up to date, awaited this tick or not
+            if latest.channel is not None:
+                latest.channel.poll()
+        if not frame_due:
+            del waits[2:]
+        stop = self._stop
         for role, latest, ident in waits:
-            while True:
+
+            def answered(latest: Latest[Any] = latest) -> bool:
                 msg = latest.get()
-                if msg is not None and msg.tick is not None and msg.tick >= tick:
-                    break
-                if not self.alive.is_alive(role, ident):
-                    break  # not (or no longer) in the barrier
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    self.missed[role] += 1
-                    if self.missed[role] in (1, 10, 100):
-                        logger.warning(
-                            "%s missed tick %d (%d missed so far)", role, tick, self.missed[role]
-                        )
-                    break
-                latest.wait(
-                    at_or_after_tick(tick),
-                    timeout=min(remaining, 0.05),
-                )
+                return msg is not None and msg.tick is not None and msg.tick >= tick
+
+            def absent(role: str = role, ident: str = ident) -> bool:
+                return not self.alive.is_alive(role, ident)  # not (or no longer) in the barrier
+
+            def give_up(absent: Callable[[], bool] = absent) -> bool:
+                return absent() or time.monotonic() >= deadline or stop.is_set()
+
+            if latest.channel is not None:
+                latest.channel.wait_until(answered, give_up)
+            else:
+                while not answered() and not absent() and not stop.is_set():
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    latest.wait(at_or_after_tick(tick), timeout=min(remaining, 0.05))
+            if not answered() and not absent() and not stop.is_set():
+                self.missed[role] += 1
+                if self.missed[role] in (1, 10, 100):
+                    logger.warning(
+                        "%s missed tick %d (%d missed so far)", role, tick, self.missed[role]
+                    )
 
     # ------------------------------------------------------------------- apply
     def _apply(self, now: float) -> None:
@@ -293,6 +311,7 @@ class WorldNode:
         from sim.record import RunRecorder
 
         cfg = self.cfg
+        self._stop = stop
         self._publish_static(force=True)
         wanted = {
             f"{r}/{self.keys.drone_id if r == 'drone' else self.keys.robot_id}"

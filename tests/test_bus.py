@@ -12,6 +12,7 @@ import sys
 import textwrap
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -244,6 +245,58 @@ def test_direct_tick_reader_returns_on_stop_and_on_close(router: str, keys: Keys
     reader.start()
     time.sleep(0.2)
     sub.close()
+    reader.join(WAIT_S)
+    assert not reader.is_alive() and result == [False]
+
+
+def test_direct_latest_waits_for_an_answer_and_gives_up_when_told(router: str, keys: Keys) -> None:
+    """``latest(direct=True)``: only its reader fills the holder (``channel.poll()``,
+    ``wait_until``); ``wait_until`` returns True once ``done()`` holds after a message, skipping
+    the answers to older ticks and garbage (counted), and False when ``give_up()`` turns true
+    while nothing comes (it is re-checked every ``recheck_s``) and when the bus closes."""
+    with Bus(_client(router), keys, "sub") as sub, Bus(_client(router), keys, "pub") as pub:
+        latest = sub.latest(keys.robot_pose, Pose, direct=True)
+        assert latest.channel is not None
+        deadline = time.monotonic() + WAIT_S
+        while not latest.channel.poll():  # until the route exists
+            assert time.monotonic() < deadline, "no route within the wait"
+            pub.publish(keys.robot_pose, _pose(0))
+            time.sleep(0.05)
+        time.sleep(0.3)
+        latest.channel.poll()
+        pub.publish(keys.robot_pose, _pose(1))
+        time.sleep(0.3)
+        assert latest.get() == _pose(0)  # nothing is stored without the reader
+        before = drop_counts().get(keys.robot_pose, 0)
+        pub.session.put(keys.robot_pose, b"\xff\x00garbage")
+
+        def at(n: int) -> Callable[[], bool]:
+            return lambda: (msg := latest.get()) is not None and msg.tick == n
+
+        threading.Timer(0.2, lambda: pub.publish(keys.robot_pose, _pose(2))).start()
+        assert latest.channel.wait_until(at(2), lambda: False) is True
+        assert latest.get() == _pose(2) and drop_counts()[keys.robot_pose] == before + 1
+        assert latest.channel.wait_until(at(2), lambda: False) is True  # held already: at once
+        checks: list[float] = []
+        t0 = time.monotonic()
+
+        def give_up() -> bool:
+            checks.append(time.monotonic() - t0)
+            return checks[-1] > 0.3
+
+        assert latest.channel.wait_until(at(3), give_up, recheck_s=0.05) is False
+        assert 0.3 < checks[-1] < 1.0 and len(checks) >= 4  # re-checked while blocked
+    closing = Bus(_client(router), keys, "sub2")
+    held = closing.latest(keys.robot_pose, Pose, direct=True)
+    assert held.channel is not None
+    channel = held.channel
+    result: list[bool] = []
+    reader = threading.Thread(
+        target=lambda: result.append(channel.wait_until(lambda: False, lambda: False))
+    )
+    reader.start()
+    time.sleep(0.2)
+    closing.close()
     reader.join(WAIT_S)
     assert not reader.is_alive() and result == [False]
 
