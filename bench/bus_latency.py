@@ -20,7 +20,11 @@ as the project's bus (express, no batching), measured two ways:
 
 Each round runs the three in turn (back-to-back, agents, paced), and the rounds are pooled.
 ``--trace`` records the bus's events in every process (``shared.trace``) and prints where
-the round trip's time goes, hop by hop, for ticks with and without a scan.
+the round trip's time goes, hop by hop, for ticks with and without a scan. ``--floor`` adds
+to each round a run with the robot agent replaced by a process that computes nothing: it
+takes each tick off the bus with the project's own code and answers it with a zero command
+at once (the drone agent stays real), which is what the world, the bus and the drone cost
+before the robot's control period adds anything.
 """
 
 from __future__ import annotations
@@ -52,6 +56,28 @@ PONG = textwrap.dedent("""
     sub = s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload.to_bytes()))
     sys.stdin.read()
     s.close()
+""")
+
+
+# the robot agent's stand-in for --floor: the project's bus and messages, no control at all
+ECHO_ROBOT = textwrap.dedent("""
+    import signal, sys, threading
+    sys.path.insert(0, %r)
+    from shared.bus import Bus, bus_config
+    from shared.keys import Keys
+    from shared.messages import RobotCommand
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    keys = Keys()
+    with Bus(bus_config("client", [sys.argv[1]], None, None), keys, "robot") as bus:
+        world = bus.world_inputs(direct=True)
+        bus.token("robot", keys.robot_id)
+        while world.ticks.receive(stop):
+            clk = world.clock.drain()[-1]
+            bus.publish(keys.robot_cmd, RobotCommand(
+                t=clk.t, tick=clk.tick, v=0.0, omega=0.0, wheel_left=0.0, wheel_right=0.0,
+                x_ref=(0.0, 0.0), delta=(0.0, 0.0), dx=(0.0, 0.0)))
 """)
 
 
@@ -109,9 +135,11 @@ class AgentsRun:
     summary: dict[str, object] = field(default_factory=dict)
 
 
-def agents_round_trip(endpoint: str, pin: bool = False) -> AgentsRun:
+def agents_round_trip(endpoint: str, pin: bool = False, echo_robot: bool = False) -> AgentsRun:
     """One case4 run through both agent processes, the world in this process. ``pin``: the
-    robot agent alone on CPU 1; the drone agent and this process (the world) on CPU 0."""
+    robot agent alone on CPU 1; the drone agent and this process (the world) on CPU 0.
+    ``echo_robot``: the robot agent replaced by :data:`ECHO_ROBOT` (the robot then stands
+    still, and the run goes on to the scenario's time limit)."""
     from shared import trace
     from shared.bus import Bus, bus_config
     from shared.keys import Keys
@@ -123,7 +151,11 @@ def agents_round_trip(endpoint: str, pin: bool = False) -> AgentsRun:
     run = AgentsRun()
     with Stack(spec) as stack:
         drone = stack.start("drone")
-        robot = stack.start("robot")
+        root = str(Path(__file__).resolve().parents[1])
+        robot = stack.start(
+            "robot",
+            [sys.executable, "-c", ECHO_ROBOT % root, endpoint] if echo_robot else None,
+        )
         if pin:
             os.sched_setaffinity(robot.pid, {1})
             os.sched_setaffinity(drone.pid, {0})
@@ -225,6 +257,11 @@ def main() -> None:
         help="Pin the robot agent to CPU 1, the drone agent and the world to CPU 0.",
     )
     ap.add_argument(
+        "--floor",
+        action="store_true",
+        help="Also run each round with a robot that answers every tick at once, computing nothing.",
+    )
+    ap.add_argument(
         "--trace",
         action="store_true",
         help="Trace the bus in every process and print the round trip hop by hop.",
@@ -261,6 +298,8 @@ def main() -> None:
     paced: list[float] = []
     trips: list[float] = []
     scans: list[bool] = []
+    floor: list[float] = []
+    floor_scans: list[bool] = []
     rows: list[tuple[float, float, float, float]] = []
     run = AgentsRun()
     with Stack(spec) as stack:
@@ -269,6 +308,15 @@ def main() -> None:
         # alternate the three, so that a slow spell of the machine falls on all alike
         for _ in range(args.rounds):
             b = bare_ping_pong(spec.endpoint, args.pings)
+            if args.floor:
+                echo = agents_round_trip(spec.endpoint, args.pin, echo_robot=True)
+                floor += echo.trips
+                floor_scans += echo.scans
+                print(
+                    f"robot computing nothing: p50 {pct(echo.trips, 0.5) * 1e6:.0f} us "
+                    f"({pct(echo.trips, 0.5) / pct(b, 0.5):.2f}x this round's back-to-back)",
+                    flush=True,
+                )
             run = agents_round_trip(spec.endpoint, args.pin)
             gap = statistics.median(run.gaps)
             p = bare_ping_pong(spec.endpoint, args.pings, gap_s=gap)
@@ -286,21 +334,35 @@ def main() -> None:
         )
     no_scan = [t for t, sc in zip(trips, scans, strict=True) if not sc]
     with_scan = [t for t, sc in zip(trips, scans, strict=True) if sc]
-    print("| round trip (all rounds) | n | p50 us | p99 us |")
-    print("|---|---|---|---|")
-    for label, xs in (
+    table = [
         ("bare zenoh ping-pong (200 B), back to back", bare),
         ("bare zenoh ping-pong (200 B), paced like the world's ticks", paced),
         ("pose -> command through both agents", trips),
         ("... ticks without a scan", no_scan),
         ("... ticks with a scan", with_scan),
-    ):
+    ]
+    if floor:
+        table += [
+            ("pose -> command, the robot computing nothing (--floor)", floor),
+            (
+                "... ticks without a scan",
+                [t for t, sc in zip(floor, floor_scans, strict=True) if not sc],
+            ),
+        ]
+    print("| round trip (all rounds) | n | p50 us | p99 us |")
+    print("|---|---|---|---|")
+    for label, xs in table:
         print(f"| {label} | {len(xs)} | {pct(xs, 0.5) * 1e6:.0f} | {pct(xs, 0.99) * 1e6:.0f} |")
     print(
         f"ratio of p50s: {pct(trips, 0.5) / pct(bare, 0.5):.2f}x the back-to-back ping-pong, "
         f"{pct(trips, 0.5) / pct(paced, 0.5):.2f}x the paced one; last run success "
         f"{run.summary.get('success')}, mean trip {statistics.mean(trips) * 1e6:.0f} us"
     )
+    if floor:
+        print(
+            f"the robot computing nothing: {pct(floor, 0.5) / pct(bare, 0.5):.2f}x the "
+            f"back-to-back ping-pong, {pct(floor, 0.5) / pct(paced, 0.5):.2f}x the paced one"
+        )
     if trace_dir is not None:
         print("\nwhere the time goes (last round, median us per tick):")
         print("| hop | no scan | scan |")
