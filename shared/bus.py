@@ -452,41 +452,52 @@ class AliveSet:
 class _Rechecks:
     """One daemon thread that wakes the :meth:`DirectChannel.wait_until` calls that have
     blocked for their ``recheck_s``, so that each re-checks its give-up condition (a deadline,
-    a liveliness token, a stop event). Arming and disarming a wait only edit a dict: the thread
-    is never woken for them, so a wait that ends in time costs no thread hand-over."""
+    a liveliness token, a stop event).
 
-    PERIOD_S = 0.01
+    Disarming only edits a dict, and so does arming while the thread has a wake-up ahead: a
+    wait that ends in time costs no thread hand-over. The thread sleeps until the earliest
+    re-check due (a lockstep loop arming a wait every tick wakes it about once per
+    ``recheck_s``), and for good while nothing is armed."""
 
     def __init__(self) -> None:
-        self._lock = threading.Lock()
-        # armed waits: id -> (channel, when it is next woken [monotonic s], recheck_s)
+        self._cond = threading.Condition()
+        # armed waits: id of the channel -> (channel, its next wake-up [monotonic s], recheck_s)
         self._waits: dict[int, tuple[DirectChannel[Any], float, float]] = {}
         self._thread: threading.Thread | None = None
+        self._idle = False
 
     def arm(self, channel: DirectChannel[Any], recheck_s: float) -> int:
-        with self._lock:
+        with self._cond:
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name="bus-recheck", daemon=True)
                 self._thread.start()
             token = id(channel)
             self._waits[token] = (channel, time.monotonic() + recheck_s, recheck_s)
+            if self._idle:
+                self._cond.notify()
             return token
 
     def disarm(self, token: int) -> None:
-        with self._lock:
+        with self._cond:
             self._waits.pop(token, None)
 
     def _run(self) -> None:
         while True:
-            time.sleep(self.PERIOD_S)
-            now = time.monotonic()
             due: list[DirectChannel[Any]] = []
-            with self._lock:
+            with self._cond:
+                if not self._waits:
+                    self._idle = True
+                    self._cond.wait()
+                    self._idle = False
+                    continue
+                now = time.monotonic()
                 for token, (channel, when, recheck_s) in list(self._waits.items()):
                     if when <= now:
                         due.append(channel)
                         self._waits[token] = (channel, now + recheck_s, recheck_s)
-            for channel in due:
+                if not due:
+                    self._cond.wait(min(when for _, when, _ in self._waits.values()) - now)
+            for channel in due:  # outside the lock: a put
                 channel.wake()
 
 
