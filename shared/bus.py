@@ -528,7 +528,8 @@ class DirectChannel(Generic[M]):
     ) -> None:
         self._session, self._key, self._sink = session, key, sink
         self._decoder = Decoder(model, key)
-        self._rx, self._stored = "rx " + key.rsplit("/", 1)[-1], "stored " + key.rsplit("/", 1)[-1]
+        tail = key.rsplit("/", 1)[-1]
+        self._rx, self._stored = f"rx {tail}", f"stored {tail}"  # trace marks
         self.subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
         # the stop events that already have a thread to wake this reader when they are set
         self._watched: set[threading.Event] = set()

@@ -22,7 +22,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,7 +46,6 @@ from shared.messages import (
     ScenarioInfo,
     TallMap,
     WorldTick,
-    at_or_after_tick,
     drop_counts,
 )
 from shared.params import ActiveParams, ImpedanceParams
@@ -234,44 +232,42 @@ class WorldNode:
     # ----------------------------------------------------------------- barrier
     def _await(self, tick: int, frame_due: bool) -> None:
         deadline = time.monotonic() + self.cfg.barrier_timeout_s
-        waits: list[tuple[str, Latest[Any], str]] = [
+        answers: list[tuple[str, Latest[Any], str]] = [
             ("drone", self.setpoint, self.keys.drone_id),
             ("robot", self.command, self.keys.robot_id),
             ("camera", self.ack, "1"),
             ("perception", self.perception_ack, "1"),
         ]
-        for _, latest, _ in waits:  # every holder up to date, awaited this tick or not
-            if latest.channel is not None:
-                latest.channel.poll()
-        if not frame_due:
-            del waits[2:]
+        for _, latest, _ in answers:  # every holder up to date, awaited this tick or not
+            assert latest.channel is not None  # lockstep: the holders are direct
+            latest.channel.poll()
+        for role, latest, ident in answers if frame_due else answers[:2]:
+            self._await_answer(role, latest, ident, tick, deadline)
+
+    def _await_answer(
+        self, role: str, latest: Latest[Any], ident: str, tick: int, deadline: float
+    ) -> None:
+        """Take ``role``'s answers until one is for ``tick``; give up when it leaves the barrier
+        (its liveliness token is gone), at ``deadline`` (counted as missed) or on stop."""
+
+        def answered() -> bool:
+            msg = latest.get()
+            return msg is not None and msg.tick is not None and msg.tick >= tick
+
+        def absent() -> bool:
+            return not self.alive.is_alive(role, ident)
+
         stop = self._stop
-        for role, latest, ident in waits:
-
-            def answered(latest: Latest[Any] = latest) -> bool:
-                msg = latest.get()
-                return msg is not None and msg.tick is not None and msg.tick >= tick
-
-            def absent(role: str = role, ident: str = ident) -> bool:
-                return not self.alive.is_alive(role, ident)  # not (or no longer) in the barrier
-
-            def give_up(absent: Callable[[], bool] = absent) -> bool:
-                return absent() or time.monotonic() >= deadline or stop.is_set()
-
-            if latest.channel is not None:
-                latest.channel.wait_until(answered, give_up)
-            else:
-                while not answered() and not absent() and not stop.is_set():
-                    remaining = deadline - time.monotonic()
-                    if remaining <= 0:
-                        break
-                    latest.wait(at_or_after_tick(tick), timeout=min(remaining, 0.05))
-            if not answered() and not absent() and not stop.is_set():
-                self.missed[role] += 1
-                if self.missed[role] in (1, 10, 100):
-                    logger.warning(
-                        "%s missed tick %d (%d missed so far)", role, tick, self.missed[role]
-                    )
+        assert latest.channel is not None
+        latest.channel.wait_until(
+            answered, lambda: absent() or stop.is_set() or time.monotonic() >= deadline
+        )
+        if not answered() and not absent() and not stop.is_set():
+            self.missed[role] += 1
+            if self.missed[role] in (1, 10, 100):
+                logger.warning(
+                    "%s missed tick %d (%d missed so far)", role, tick, self.missed[role]
+                )
 
     # ------------------------------------------------------------------- apply
     def _apply(self, now: float) -> None:

@@ -240,11 +240,16 @@ def test_direct_tick_reader_returns_on_stop_and_on_close(router: str, keys: Keys
     sub = Bus(_client(router), keys, "sub2")
     ticks = sub.world_inputs(direct=True).ticks
     assert ticks is not None
+    _returns_false_when_closed(sub, lambda: ticks.receive(threading.Event()))
+
+
+def _returns_false_when_closed(bus: Bus, read: Callable[[], bool]) -> None:
+    """``read()``, blocked in a thread, returns False soon after ``bus`` closes."""
     result: list[bool] = []
-    reader = threading.Thread(target=lambda: result.append(ticks.receive(threading.Event())))
+    reader = threading.Thread(target=lambda: result.append(read()))
     reader.start()
     time.sleep(0.2)
-    sub.close()
+    bus.close()
     reader.join(WAIT_S)
     assert not reader.is_alive() and result == [False]
 
@@ -290,15 +295,7 @@ def test_direct_latest_waits_for_an_answer_and_gives_up_when_told(router: str, k
     held = closing.latest(keys.robot_pose, Pose, direct=True)
     assert held.channel is not None
     channel = held.channel
-    result: list[bool] = []
-    reader = threading.Thread(
-        target=lambda: result.append(channel.wait_until(lambda: False, lambda: False))
-    )
-    reader.start()
-    time.sleep(0.2)
-    closing.close()
-    reader.join(WAIT_S)
-    assert not reader.is_alive() and result == [False]
+    _returns_false_when_closed(closing, lambda: channel.wait_until(lambda: False, lambda: False))
 
 
 def test_malformed_bytes_are_dropped_and_counted(router: str, keys: Keys) -> None:
