@@ -24,6 +24,13 @@ def norm2(v: FloatArray) -> float:
     return math.hypot(float(v[0]), float(v[1]))
 
 
+def row_norms(v: FloatArray) -> FloatArray:
+    """Lengths of the rows of ``v`` (N, D): ``np.linalg.norm(v, axis=1)`` to the last bit (the
+    same squares, sum and root), without its Python-level dispatch."""
+    out: FloatArray = np.sqrt(np.add.reduce(v * v, axis=1))
+    return out
+
+
 def wrap_angle(a: float) -> float:
     """Wrap an angle [rad] to [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi

@@ -22,7 +22,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shared.geometry import Arena, Obstacle2D
+from shared.geometry import Arena, Obstacle2D, row_norms
 from sim.lidar import cast
 from sim.metrics import max_deviation, path_length, point_to_polyline, wilson_interval
 
@@ -251,3 +251,9 @@ def test_cast_returns_the_nearest_hit_and_clips_at_max_range() -> None:
     assert one_beam((0.0, 0.0), math.pi, [far, near]) == pytest.approx(4.5)  # behind: wall
     assert one_beam((0.0, 0.0), 0.0, [far], max_range=2.0) == 2.0
     assert one_beam((0.0, 0.0), math.pi, [], max_range=2.0) == 2.0
+
+
+@pytest.mark.parametrize("cols", [2, 3])
+def test_row_norms_are_numpys_norms_to_the_last_bit(cols: int) -> None:
+    v = np.random.default_rng(cols).normal(0.0, 3.0, (2000, cols))
+    assert row_norms(v).tolist() == np.linalg.norm(v, axis=1).tolist()

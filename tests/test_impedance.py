@@ -272,3 +272,23 @@ def test_params_reject_f_coeff_outside_zero_two(f_coeff: float) -> None:
 @pytest.mark.parametrize("f_coeff", [0.0, 2.0])
 def test_params_accept_f_coeff_at_the_bounds(f_coeff: float) -> None:
     assert ImpedanceParams(m=1.0, k=2.0, d=3.0, f_coeff=f_coeff).f_coeff == f_coeff
+
+
+def test_step_gives_the_matrix_forms_bits() -> None:
+    # the per-axis scalar step is the vector recursion s+ = Phi s + Gamma u, to the last bit
+    rng = np.random.default_rng(7)
+    params = TABLE_I["IV"]
+    link = ImpedanceLink(params, 1.0 / 48.0, c_link=1.3)
+    phi, gamma = discretise(params, 1.0 / 48.0)
+    dx, dv = np.zeros(2), np.zeros(2)
+    for i in range(500):
+        v_d = rng.normal(0.0, 0.5, 2)
+        delta = rng.normal(0.0, 0.2, 2) if i % 3 else None
+        u = -1.3 * v_d if delta is None else -1.3 * v_d + params.k * delta
+        dx, dv = (
+            phi[0, 0] * dx + phi[0, 1] * dv + gamma[0] * u,
+            phi[1, 0] * dx + phi[1, 1] * dv + gamma[1] * u,
+        )
+        out = link.step(v_d, delta)
+        assert out.tolist() == dx.tolist()
+        assert link.state.dv.tolist() == dv.tolist()

@@ -202,3 +202,51 @@ def test_config_rejects_negative_clearance_and_empty_horizon() -> None:
         SafetyConfig(horizon_s=0.0)
     with pytest.raises(ValueError):
         SafetyConfig(samples=0)
+
+
+def _reference_filter(
+    layer: SafetyLayer, pos: np.ndarray, yaw: float, v: float, w: float, pts: np.ndarray
+) -> tuple[float, float, bool, float]:
+    """The filter's first decisions in plain vector form (norms, stacked poses), as it read
+    before it was made lean: (v, omega, intervened, clearance); v and omega are NaN where it
+    intervenes (the candidate search after that is the same code in both)."""
+    cfg, hd = layer.cfg, layer._half_diagonal
+    reach = hd + abs(v) * cfg.horizon_s + 0.3
+    sweep = (abs(v) + abs(w) * hd) * cfg.horizon_s
+    d_centre = np.linalg.norm(pts - pos, axis=1)
+    lower = float(np.min(d_centre)) - hd
+    if lower - sweep > cfg.min_clearance:
+        return v, w, False, lower
+    near = pts[d_centre < reach]
+    if len(near) == 0:
+        return v, w, False, math.inf
+    poses, yaws = rollout(pos, yaw, v, w, cfg.horizon_s, cfg.samples)
+    rel = near[None, :, :] - np.vstack([pos[None, :], poses])[:, None, :]
+    all_yaws = np.concatenate([[yaw], yaws])
+    c, s = np.cos(all_yaws)[:, None], np.sin(all_yaws)[:, None]
+    qx = np.abs(rel[:, :, 0] * c + rel[:, :, 1] * s) - HL
+    qy = np.abs(-rel[:, :, 0] * s + rel[:, :, 1] * c) - HW
+    d = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(np.maximum(qx, qy), 0.0)
+    now, predicted = float(np.min(d[0])), float(np.min(d[1:]))
+    if now - sweep > cfg.min_clearance or predicted >= cfg.min_clearance or predicted >= now:
+        return v, w, False, now
+    return math.nan, math.nan, True, now
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_filter_gives_the_vector_forms_answers_to_the_last_bit(seed: int) -> None:
+    # the lean filter must not change a single trajectory: same decisions, same clearance bits
+    rng = np.random.default_rng(seed)
+    layer = SafetyLayer(FP, CFG)
+    for _ in range(300):
+        pos = rng.uniform(-1.0, 1.0, 2)
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        v = float(rng.uniform(-0.2, 1.0))
+        w = float(rng.choice([0.0, rng.uniform(-1.5, 1.5)]))
+        pts = rng.uniform(-2.5, 2.5, (int(rng.integers(1, 60)), 2))
+        ref_v, ref_w, ref_hit, ref_clear = _reference_filter(layer, pos, yaw, v, w, pts)
+        got_v, got_w, got_hit = layer.filter(pos, yaw, v, w, pts)
+        assert got_hit == ref_hit
+        assert layer.last_clearance == ref_clear
+        if not ref_hit:
+            assert (got_v, got_w) == (ref_v, ref_w)

@@ -31,7 +31,7 @@ from agents.robot.obstacle_links import (
 )
 from agents.robot.safety import SafetyConfig, SafetyLayer, StuckDetector
 from agents.robot.tracker import DiffDrive, ReferenceTracker, TrackerConfig
-from shared.geometry import Arena, FloatArray, Footprint, Obstacle2D, norm2
+from shared.geometry import Arena, FloatArray, Footprint, Obstacle2D, row_norms
 from shared.params import ActiveParams
 
 logger = logging.getLogger(__name__)
@@ -113,6 +113,8 @@ class RobotAgent:
         self._prev_ref: FloatArray | None = None
         self._delta = np.zeros(2)
         self._track: list[FloatArray] = []
+        # the track as one array (K, 2), built when first needed after it grows
+        self._track_array: FloatArray | None = None
 
     def set_map(self, tall: list[Obstacle2D]) -> None:
         self.tall = list(tall)
@@ -129,9 +131,12 @@ class RobotAgent:
 
     def _route(self, pos: FloatArray, drone_route_w: FloatArray | None) -> FloatArray:
         """The drone's track from the robot onward, then its planned route (K, 2)."""
-        track = np.array(self._track).reshape(-1, 2)
+        if self._track_array is None:
+            self._track_array = np.array(self._track).reshape(-1, 2)
+            self._track_array.setflags(write=False)
+        track = self._track_array
         if len(track):
-            i = int(np.argmin(np.linalg.norm(track - pos, axis=1)))
+            i = int(np.argmin(row_norms(track - pos)))
             track = track[i:]
         ahead = np.zeros((0, 2)) if drone_route_w is None else np.asarray(drone_route_w)
         route = np.vstack([track, ahead]) if len(ahead) else track
@@ -182,10 +187,12 @@ class RobotAgent:
         speed = float(np.dot(vel, heading))
         p_d = np.asarray(drone_pos_w, dtype=float)[:2]
         v_d = np.asarray(drone_vel_w, dtype=float)[:2]
-        if not self._track or norm2(self._track[-1] - p_d) >= TRACK_SPACING_M:
+        last = self._track[-1] if self._track else None
+        if last is None or math.hypot(last[0] - p_d[0], last[1] - p_d[1]) >= TRACK_SPACING_M:
             self._track.append(p_d.copy())
             if len(self._track) > TRACK_POINTS:
                 del self._track[0]
+            self._track_array = None
         if scan is not None:
             self.observe_scan(scan, speed, self._route(pos, drone_route_w), pos, yaw)
         delta = self._delta if cfg.obstacle_links else np.zeros(2)
@@ -196,7 +203,7 @@ class RobotAgent:
         x_ref = p_d + dx
         ref_vel = np.zeros(2) if self._prev_ref is None else (x_ref - self._prev_ref) / cfg.dt
         self._prev_ref = x_ref.copy()
-        d_goal = norm2(self.goal - pos)
+        d_goal = math.hypot(self.goal[0] - pos[0], self.goal[1] - pos[1])
         v, w = self.tracker.command(cfg.dt, pos, yaw, x_ref, ref_vel, v_d)
         v, w, intervened = self.safety.filter(pos, yaw, v, w, self._points)
         stuck = self.stuck.update(t, d_goal, done=d_goal <= cfg.goal_tolerance)

@@ -76,7 +76,7 @@ class ImpedanceLink:
         self.c_link = c_link
         self.state = LinkState(np.zeros(2), np.zeros(2))
         self._params = params
-        self._phi, self._gamma = discretise(params, dt)
+        self._set_matrices(discretise(params, dt))
 
     @property
     def params(self) -> ImpedanceParams:
@@ -91,7 +91,19 @@ class ImpedanceLink:
         if params == self._params:
             return
         self._params = params
-        self._phi, self._gamma = discretise(params, self._dt)
+        self._set_matrices(discretise(params, self._dt))
+
+    def _set_matrices(self, matrices: tuple[FloatArray, FloatArray]) -> None:
+        self._phi, self._gamma = matrices
+        phi, gamma = matrices
+        self._coeffs = (
+            float(phi[0, 0]),
+            float(phi[0, 1]),
+            float(phi[1, 0]),
+            float(phi[1, 1]),
+            float(gamma[0]),
+            float(gamma[1]),
+        )
 
     def reset(self, dx: FloatArray | None = None, dv: FloatArray | None = None) -> None:
         self.state = LinkState(
@@ -110,16 +122,24 @@ class ImpedanceLink:
         ``drone_vel_w`` is v_d (2,) [m/s]; ``delta_w`` the obstacle deflection (2,) [m];
         ``f_ext_w`` overrides ``-c_link * v_d`` with an explicit force (2,) [N].
         """
-        f = (
-            -self.c_link * np.asarray(drone_vel_w, dtype=float)[:2]
-            if f_ext_w is None
-            else np.asarray(f_ext_w, dtype=float)
-        )
-        u = f if delta_w is None else f + self._params.k * np.asarray(delta_w, dtype=float)
-        phi, gamma = self._phi, self._gamma
+        # per axis, in scalars: the same operations in the same order as the vector form
+        # (f = -c_link v_d, u = f + k delta, dx+ = phi00 dx + phi01 dv + gamma0 u, ...), so
+        # the same bits, without a numpy call for each
+        if f_ext_w is None:
+            v = np.asarray(drone_vel_w, dtype=float)
+            c = -self.c_link
+            ux, uy = c * float(v[0]), c * float(v[1])
+        else:
+            f = np.asarray(f_ext_w, dtype=float)
+            ux, uy = float(f[0]), float(f[1])
+        if delta_w is not None:
+            k = self._params.k
+            ux, uy = ux + k * float(delta_w[0]), uy + k * float(delta_w[1])
+        p00, p01, p10, p11, g0, g1 = self._coeffs
         dx, dv = self.state.dx, self.state.dv
-        new_dx = phi[0, 0] * dx + phi[0, 1] * dv + gamma[0] * u
-        new_dv = phi[1, 0] * dx + phi[1, 1] * dv + gamma[1] * u
+        x0, x1, v0, v1 = float(dx[0]), float(dx[1]), float(dv[0]), float(dv[1])
+        new_dx = np.array((p00 * x0 + p01 * v0 + g0 * ux, p00 * x1 + p01 * v1 + g0 * uy))
+        new_dv = np.array((p10 * x0 + p11 * v0 + g1 * ux, p10 * x1 + p11 * v1 + g1 * uy))
         self.state = LinkState(new_dx, new_dv)
         out: FloatArray = new_dx
         return out

@@ -39,7 +39,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from shared.geometry import Arena, FloatArray, Footprint, Obstacle2D, norm2, rect_distance
+from shared.geometry import (
+    Arena,
+    FloatArray,
+    Footprint,
+    Obstacle2D,
+    norm2,
+    rect_distance,
+    row_norms,
+)
 from shared.params import ImpedanceParams
 
 
@@ -89,8 +97,26 @@ def scan_points(
     valid = np.isfinite(ranges) & (ranges < max_range * 0.999) & (ranges > 0.0)
     a = angles + yaw
     r = np.where(valid, ranges, 0.0)
-    pts = np.stack([origin_w[0] + r * np.cos(a), origin_w[1] + r * np.sin(a)], axis=1)
+    pts = np.empty((len(r), 2))
+    pts[:, 0] = origin_w[0] + r * np.cos(a)
+    pts[:, 1] = origin_w[1] + r * np.sin(a)
     return pts, valid
+
+
+# np.roll(np.arange(n), -1) and np.arange(n) by scan size: the same for every scan of a lidar
+_BEAM_INDEX: dict[int, tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
+
+
+def _beam_index(n: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """(next beam of each beam, wrapping round; the beams in order) for a scan of ``n``."""
+    index = _BEAM_INDEX.get(n)
+    if index is None:
+        beams = np.arange(n)
+        nxt = np.roll(beams, -1)
+        beams.setflags(write=False)
+        nxt.setflags(write=False)
+        index = _BEAM_INDEX[n] = (nxt, beams)
+    return index
 
 
 def cluster_scan(
@@ -116,11 +142,11 @@ def cluster_scan(
     if not np.any(valid):
         return []
     # Walk round the scan starting at an invalid beam or a jump, so wrap-around joins.
-    nxt = np.roll(np.arange(n), -1)
-    close = valid & valid[nxt] & (np.linalg.norm(pts - pts[nxt], axis=1) <= cfg.cluster_gap)
+    nxt, beam = _beam_index(n)
+    close = valid & valid[nxt] & (row_norms(pts - pts[nxt]) <= cfg.cluster_gap)
     jumps = ~close  # beam i does not connect to beam i+1
     start = 0 if not np.any(jumps) else int(np.argmax(jumps)) + 1
-    order = (start + np.arange(n)) % n
+    order = (start + beam) % n
     group_id = np.concatenate([[0], np.cumsum(jumps[order][:-1])])
     keep = valid[order]
     ids, beams = group_id[keep], order[keep]
@@ -137,14 +163,14 @@ def cluster_scan(
     out: list[Cluster] = []
     for i0, i1 in zip(firsts[wanted].tolist(), ends[wanted].tolist(), strict=True):
         p = pts[beams[i0:i1]]
-        d = np.linalg.norm(p - origin, axis=1)
+        d = row_norms(p - origin)
         nearest = p[int(np.argmin(d))]
         u = nearest - origin
         u = u / max(norm2(u), 1e-9)
         half_span = 0.5 * norm2(p[0] - p[-1])
         r0 = max(half_span, cfg.min_radius)
         center = nearest + r0 * u
-        radius = max(float(np.max(np.linalg.norm(p - center, axis=1))), cfg.min_radius)
+        radius = max(float(row_norms(p - center).max()), cfg.min_radius)
         out.append(Cluster(center, radius, p))
     return out
 
@@ -308,7 +334,7 @@ class ObstacleLinks:
                 self._released[oid] = link.center.copy()
         if len(path) < 2:
             return self.delta
-        s_robot, _, _ = project_on_polyline(pos, path)
+        s_robot: float | None = None  # the robot's place on the route, once a track needs it
         t_s = params.settling_time_s
         for tr in tracks:
             if tr.track_id in self.links:
@@ -316,6 +342,8 @@ class ObstacleLinks:
             released_at = self._released.get(tr.track_id)
             if released_at is not None and norm2(tr.center - released_at) < 0.5:
                 continue  # passed already; only an obstacle that has moved on links again
+            if s_robot is None:
+                s_robot = project_on_polyline(pos, path)[0]
             s_obs, foot, d_hat = project_on_polyline(tr.center, path)
             if s_obs <= s_robot or float(np.dot(tr.center - pos, d_hat)) <= 0.0:
                 continue
@@ -354,14 +382,14 @@ def project_on_polyline(
     """Nearest point of a polyline (K >= 2, 2): (arc length [m], foot (2,), unit tangent (2,))."""
     a = path_w[:-1]
     ab = path_w[1:] - a
-    seg_len = np.linalg.norm(ab, axis=1)
+    seg_len = row_norms(ab)
     ok = seg_len > 1e-9
     if not np.any(ok):
         return 0.0, path_w[0].copy(), np.array([1.0, 0.0])
     a, ab, seg_len = a[ok], ab[ok], seg_len[ok]
     t = np.clip(np.sum((point_w - a) * ab, axis=1) / (seg_len**2), 0.0, 1.0)
     feet = a + t[:, None] * ab
-    i = int(np.argmin(np.linalg.norm(feet - point_w, axis=1)))
+    i = int(np.argmin(row_norms(feet - point_w)))
     s0 = float(np.sum(seg_len[:i]))
     tangent: FloatArray = ab[i] / seg_len[i]
     foot: FloatArray = feet[i]

@@ -63,25 +63,36 @@ def rollout(
     """Unicycle poses at ``samples`` times in (0, horizon]: positions (K, 2), yaws (K,).
     ``times``: :func:`rollout_times` of the same horizon and samples, computed once."""
     t = rollout_times(horizon, samples) if times is None else times
-    yaws = yaw + w * t
+    positions = np.empty((len(t), 2))
+    yaws = _roll_into(positions, pos_w, yaw, v, w, t)
+    return positions, yaws
+
+
+def _roll_into(
+    positions: FloatArray, pos_w: FloatArray, yaw: float, v: float, w: float, t: FloatArray
+) -> FloatArray:
+    """:func:`rollout`'s poses written into the last ``len(t)`` rows of ``positions``; returns
+    their yaws."""
+    yaws: FloatArray = yaw + w * t
+    rows = positions[len(positions) - len(t) :]
     if abs(w) < 1e-6:
-        xs = pos_w[0] + v * t * math.cos(yaw)
-        ys = pos_w[1] + v * t * math.sin(yaw)
+        rows[:, 0] = pos_w[0] + v * t * math.cos(yaw)
+        rows[:, 1] = pos_w[1] + v * t * math.sin(yaw)
     else:
         r = v / w
-        xs = pos_w[0] + r * (np.sin(yaws) - math.sin(yaw))
-        ys = pos_w[1] - r * (np.cos(yaws) - math.cos(yaw))
-    return np.stack([xs, ys], axis=1), yaws
+        rows[:, 0] = pos_w[0] + r * (np.sin(yaws) - math.sin(yaw))
+        rows[:, 1] = pos_w[1] - r * (np.cos(yaws) - math.cos(yaw))
+    return yaws
 
 
 def footprint_distances(
     positions: FloatArray, yaws: FloatArray, points_w: FloatArray, footprint: Footprint
 ) -> FloatArray:
     """Signed distance [m] from each point (N,) to the footprint at each pose (K,): (K, N)."""
-    rel = points_w[None, :, :] - positions[:, None, :]
+    rx = points_w[None, :, 0] - positions[:, 0, None]
+    ry = points_w[None, :, 1] - positions[:, 1, None]
     c = np.cos(yaws)[:, None]
     s = np.sin(yaws)[:, None]
-    rx, ry = rel[:, :, 0], rel[:, :, 1]
     qx = np.abs(rx * c + ry * s) - footprint.half_length
     qy = np.abs(-rx * s + ry * c) - footprint.half_width
     d: FloatArray = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(
@@ -107,6 +118,9 @@ class SafetyLayer:
         self.last_clearance = math.inf
         self._times = rollout_times(cfg.horizon_s, cfg.samples)
         self._half_diagonal = footprint.half_diagonal
+        # filter()'s work arrays: the pose now, then the rollout's
+        self._poses = np.empty((cfg.samples + 1, 2))
+        self._yaws = np.empty(cfg.samples + 1)
 
     def predicted_clearance(
         self, pos_w: FloatArray, yaw: float, v: float, w: float, points_w: FloatArray
@@ -124,26 +138,28 @@ class SafetyLayer:
         reach = half_diagonal + abs(v) * cfg.horizon_s + 0.3
         sweep = (abs(v) + abs(w) * half_diagonal) * cfg.horizon_s
         if len(pts):
-            d_centre = np.linalg.norm(pts - pos_w, axis=1)
+            rel = pts - pos_w
+            sq = rel * rel
+            d2 = sq[:, 0] + sq[:, 1]
             # no point within reach of any pose over the horizon: nothing to check (the
-            # reported clearance is then a lower bound from the centre distances)
-            lower = float(np.min(d_centre)) - half_diagonal
+            # reported clearance is then a lower bound from the centre distances; the root of
+            # the smallest square is the smallest distance, to the last bit)
+            lower = math.sqrt(float(d2.min())) - half_diagonal
             if lower - sweep > cfg.min_clearance:
                 self.last_clearance = lower
                 return v, w, False
-            pts = pts[d_centre < reach]
-        # the pose now and the rollout's poses in one evaluation: row 0 is now
-        poses, yaws = rollout(pos_w, yaw, v, w, cfg.horizon_s, cfg.samples, self._times)
+            pts = pts[np.sqrt(d2) < reach]
         if len(pts) == 0:
             now = predicted = math.inf
         else:
-            d = footprint_distances(
-                np.vstack([np.asarray(pos_w, dtype=float)[None, :], poses]),
-                np.concatenate([[yaw], yaws]),
-                pts,
-                self.footprint,
-            )
-            now, predicted = float(np.min(d[0])), float(np.min(d[1:]))
+            # the pose now (row 0) and the rollout's poses in one evaluation
+            poses = self._poses
+            poses[0, 0], poses[0, 1] = pos_w[0], pos_w[1]
+            yaws = self._yaws
+            yaws[0] = yaw
+            yaws[1:] = _roll_into(poses, pos_w, yaw, v, w, self._times)
+            row_min = footprint_distances(poses, yaws, pts, self.footprint).min(axis=1)
+            now, predicted = float(row_min[0]), float(row_min[1:].min())
         self.last_clearance = now
         # nothing can come within min_clearance in the horizon (the rollout is not needed)
         if now - sweep > cfg.min_clearance:
