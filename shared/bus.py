@@ -365,6 +365,9 @@ class Latest(Generic[M]):
             return self._msg is not None and (predicate is None or predicate(self._msg))
 
         with self._cond:
+            msg = self._msg  # the usual case in lockstep: it is here already
+            if msg is not None and (predicate is None or predicate(msg)):
+                return msg
             if self._cond.wait_for(ready, timeout):
                 return self._msg
             return None
@@ -390,12 +393,14 @@ class MessageQueue(Generic[M]):
     def get(self, timeout: float) -> M | None:
         """The oldest message, waiting up to ``timeout`` seconds for one; ``None`` if none came."""
         with self._cond:
-            if not self._cond.wait_for(lambda: bool(self._items), timeout):
+            if not self._items and not self._cond.wait_for(lambda: bool(self._items), timeout):
                 return None
             return self._items.popleft()
 
     def drain(self) -> list[M]:
         """Every message held, oldest first, without waiting."""
+        if not self._items:  # the usual case, and a message that lands now is taken next time
+            return []
         with self._cond:
             items = list(self._items)
             self._items.clear()

@@ -198,7 +198,7 @@ class LidarScan(Message):
             raise ValueError(
                 f"angles and ranges differ in length ({len(self.angles)} != {len(self.ranges)})"
             )
-        if any(r < 0.0 for r in self.ranges):
+        if self.ranges and min(self.ranges) < 0.0:
             raise ValueError("ranges must be non-negative")
         return self
 

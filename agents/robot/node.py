@@ -181,8 +181,12 @@ class RobotNode:
             params = ImpedanceParams(ans.m, ans.k, ans.d, ans.f_coeff)
             self.policy.perception(ans.case_id, ans.confident, params)
         active = self.policy.active
-        if active != self.agent.active:
+        if active is not self.agent.active and active != self.agent.active:
             self.agent.set_params(active)
+
+    def _params_due(self, t: float) -> None:
+        """Publish the active set when it changed, and once every ``params_period_s``."""
+        active = self.policy.active
         last_version, last_t = self._published_params
         if active.version != last_version or t - last_t >= self.cfg.params_period_s:
             self._publish_params(active, t)
@@ -224,6 +228,7 @@ class RobotNode:
         self._inputs(t)
         pose = self.pose.get()
         if pose is None:
+            self._params_due(t)
             return
         pos = np.array(pose.position[:2])
         self._take_plans()
@@ -284,6 +289,8 @@ class RobotNode:
                 logger.info("robot resumes tracking")
             self._braking_reason = mode
         self._publish_cmd(cmd, t, tick, mode)
+        # bookkeeping after the command, which the world's barrier waits for
+        self._params_due(t)
         self.ticks += 1
 
     def _miss(self, what: str, tick: int | None) -> None:
