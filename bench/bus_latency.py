@@ -19,6 +19,9 @@ as the project's bus (express, no batching), measured two ways:
   like-for-like baseline of a lockstep loop.
 
 Each round runs the three in turn (back-to-back, agents, paced), and the rounds are pooled.
+``--pm-qos`` holds a CPU wake-up latency request of 0 µs (``/dev/cpu_dma_latency``, root
+only) for the whole run, bare ping-pongs and agents alike: idle cores then poll instead of
+halting, which shows how much of each round trip is the machine waking its cores.
 ``--trace`` records the bus's events in every process (``shared.trace``) and prints where
 the round trip's time goes, hop by hop, for ticks with and without a scan. ``--floor`` adds
 to each round a run with the robot agent replaced by a process that computes nothing: it
@@ -30,16 +33,19 @@ before the robot's control period adds anything.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import platform
 import shutil
 import statistics
+import struct
 import subprocess
 import sys
 import tempfile
 import textwrap
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -79,6 +85,26 @@ ECHO_ROBOT = textwrap.dedent("""
                 t=clk.t, tick=clk.tick, v=0.0, omega=0.0, wheel_left=0.0, wheel_right=0.0,
                 x_ref=(0.0, 0.0), delta=(0.0, 0.0), dx=(0.0, 0.0)))
 """)
+
+
+@contextlib.contextmanager
+def cpu_latency_request(on: bool) -> Iterator[bool]:
+    """While open, ask the kernel for 0 µs CPU wake-up latency (PM QoS); yields whether it
+    holds (False when not asked, or when ``/dev/cpu_dma_latency`` cannot be opened)."""
+    if not on:
+        yield False
+        return
+    try:
+        fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)
+    except OSError as exc:
+        print(f"--pm-qos: no latency request ({exc}); measuring without it", flush=True)
+        yield False
+        return
+    try:
+        os.write(fd, struct.pack("i", 0))
+        yield True
+    finally:
+        os.close(fd)  # closing the file withdraws the request
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -262,6 +288,11 @@ def main() -> None:
         help="Also run each round with a robot that answers every tick at once, computing nothing.",
     )
     ap.add_argument(
+        "--pm-qos",
+        action="store_true",
+        help="Hold a 0 us CPU wake-up latency request (root) for the whole run.",
+    )
+    ap.add_argument(
         "--trace",
         action="store_true",
         help="Trace the bus in every process and print the round trip hop by hop.",
@@ -302,7 +333,7 @@ def main() -> None:
     floor_scans: list[bool] = []
     rows: list[tuple[float, float, float, float]] = []
     run = AgentsRun()
-    with Stack(spec) as stack:
+    with cpu_latency_request(args.pm_qos) as qos, Stack(spec) as stack:
         stack.start("router")
         time.sleep(0.5)
         # alternate the three, so that a slow spell of the machine falls on all alike
@@ -326,6 +357,8 @@ def main() -> None:
             trips += run.trips
             scans += run.scans
     print(f"machine: {platform.platform()}, python {platform.python_version()}")
+    if args.pm_qos:
+        print(f"CPU wake-up latency request of 0 us held for the whole run: {qos}")
     for i, (b50, a50, p50, gap) in enumerate(rows, 1):
         print(
             f"round {i}: bare p50 {b50 * 1e6:.0f} us, agents p50 {a50 * 1e6:.0f} us "

@@ -218,9 +218,8 @@ class RobotNode:
     def _take_plans(self) -> None:
         for plan in self.plans.drain():
             self._take_plan(plan)
-        if len(self._plans) > 8:
-            for k in sorted(self._plans)[:-8]:
-                del self._plans[k]
+        while len(self._plans) > 8:  # keep the newest eight ticks' plans
+            del self._plans[min(self._plans)]
 
     # -------------------------------------------------------------------- tick
     def step(self, t: float, tick: int | None, scan_due: bool, world_stale: bool) -> None:
