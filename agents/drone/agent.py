@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from agents.drone.apf import ApfConfig, ApfPlanner, PlanStep
-from shared.geometry import Arena, FloatArray, Footprint, Obstacle2D, norm2
+from shared.geometry import Arena, FloatArray, Footprint, Obstacle2D, norm2, row_norms
 
 
 @dataclass(frozen=True)
@@ -101,7 +101,7 @@ class DroneAgent:
             self.preview_start = 0
         else:
             # drop the part already flown
-            d = np.linalg.norm(self._preview[self.preview_start :] - step.target_w[:2], axis=1)
+            d = row_norms(self._preview[self.preview_start :] - step.target_w[:2])
             self.preview_start += int(np.argmin(d))
         return replace(step, path_w=preview_path(step.target_w, self._preview, self.preview_start))
 
@@ -113,4 +113,4 @@ class DroneAgent:
 
 def preview_path(target_w: FloatArray, preview: FloatArray, start: int) -> FloatArray:
     """A plan's path: the planner's target, then the preview from point ``start`` on (K, 2)."""
-    return np.vstack([np.asarray(target_w, dtype=float)[:2][None, :], preview[start:]])
+    return np.concatenate((np.asarray(target_w, dtype=float)[None, :2], preview[start:]))

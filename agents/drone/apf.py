@@ -255,6 +255,16 @@ def repulsion(pos_w: FloatArray, obstacle: Obstacle2D, k_rep: float, d_safe: flo
     return np.array([mag * nx, mag * ny])
 
 
+def _constant(values: list[float]) -> FloatArray:
+    a = np.array(values)
+    a.setflags(write=False)
+    return a
+
+
+# the inward normals of the arena's four walls (x_min, x_max, y_min, y_max), made once
+_WALL_NORMALS = tuple(_constant(n) for n in ([1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]))
+
+
 class ApfPlanner:
     """Integrates the APF velocity field into the drone's planned target."""
 
@@ -359,11 +369,12 @@ class ApfPlanner:
             h = d_o - cfg.berth
             if h < cfg.d_safe:
                 planes.append((np.array([nx, ny]), -cfg.barrier_rate * h))
+        n_x_min, n_x_max, n_y_min, n_y_max = _WALL_NORMALS
         for n, dist in (
-            (np.array([1.0, 0.0]), p[0] - self.arena.x_min),
-            (np.array([-1.0, 0.0]), self.arena.x_max - p[0]),
-            (np.array([0.0, 1.0]), p[1] - self.arena.y_min),
-            (np.array([0.0, -1.0]), self.arena.y_max - p[1]),
+            (n_x_min, p[0] - self.arena.x_min),
+            (n_x_max, self.arena.x_max - p[0]),
+            (n_y_min, p[1] - self.arena.y_min),
+            (n_y_max, self.arena.y_max - p[1]),
         ):
             if dist - cfg.wall_berth < cfg.d_safe:
                 planes.append((n, -cfg.barrier_rate * (dist - cfg.wall_berth)))
