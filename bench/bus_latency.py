@@ -27,7 +27,9 @@ the round trip's time goes, hop by hop, for ticks with and without a scan. ``--f
 to each round a run with the robot agent replaced by a process that computes nothing: it
 takes each tick off the bus with the project's own code and answers it with a zero command
 at once (the drone agent stays real), which is what the world, the bus and the drone cost
-before the robot's control period adds anything.
+before the robot's control period adds anything; and a run with the drone agent replaced
+too, by a process that answers each tick with a setpoint at its own pose: what the world and
+the bus cost with two answers and no control at all.
 """
 
 from __future__ import annotations
@@ -107,6 +109,28 @@ def cpu_latency_request(on: bool) -> Iterator[bool]:
         os.close(fd)  # closing the file withdraws the request
 
 
+# the drone agent's stand-in for --floor: a setpoint at its own pose, no planning, no plan
+ECHO_DRONE = textwrap.dedent("""
+    import signal, sys, threading
+    sys.path.insert(0, %r)
+    from shared.bus import Bus, bus_config
+    from shared.keys import Keys
+    from shared.messages import DroneSetpoint
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    keys = Keys()
+    with Bus(bus_config("client", [sys.argv[1]], None, None), keys, "drone") as bus:
+        world = bus.world_inputs(direct=True)
+        bus.token("drone", keys.drone_id)
+        while world.ticks.receive(stop):
+            clk = world.clock.drain()[-1]
+            pose = world.drone_pose.get()
+            bus.publish(keys.drone_setpoint, DroneSetpoint(
+                t=clk.t, tick=clk.tick, position=pose.position, velocity=(0.0, 0.0, 0.0), yaw=0.0))
+""")
+
+
 def pct(xs: list[float], q: float) -> float:
     xs = sorted(xs)
     return xs[min(len(xs) - 1, int(q * len(xs)))]
@@ -161,11 +185,14 @@ class AgentsRun:
     summary: dict[str, object] = field(default_factory=dict)
 
 
-def agents_round_trip(endpoint: str, pin: bool = False, echo_robot: bool = False) -> AgentsRun:
+def agents_round_trip(
+    endpoint: str, pin: bool = False, echo_robot: bool = False, echo_drone: bool = False
+) -> AgentsRun:
     """One case4 run through both agent processes, the world in this process. ``pin``: the
     robot agent alone on CPU 1; the drone agent and this process (the world) on CPU 0.
     ``echo_robot``: the robot agent replaced by :data:`ECHO_ROBOT` (the robot then stands
-    still, and the run goes on to the scenario's time limit)."""
+    still, and the run goes on to the scenario's time limit); ``echo_drone``: the drone agent
+    replaced by :data:`ECHO_DRONE`."""
     from shared import trace
     from shared.bus import Bus, bus_config
     from shared.keys import Keys
@@ -176,8 +203,11 @@ def agents_round_trip(endpoint: str, pin: bool = False, echo_robot: bool = False
     spec = StackSpec(scenario="case4", params="IV", endpoint=endpoint)
     run = AgentsRun()
     with Stack(spec) as stack:
-        drone = stack.start("drone")
         root = str(Path(__file__).resolve().parents[1])
+        drone = stack.start(
+            "drone",
+            [sys.executable, "-c", ECHO_DRONE % root, endpoint] if echo_drone else None,
+        )
         robot = stack.start(
             "robot",
             [sys.executable, "-c", ECHO_ROBOT % root, endpoint] if echo_robot else None,
@@ -331,6 +361,7 @@ def main() -> None:
     scans: list[bool] = []
     floor: list[float] = []
     floor_scans: list[bool] = []
+    bare_floor: list[float] = []
     rows: list[tuple[float, float, float, float]] = []
     run = AgentsRun()
     with cpu_latency_request(args.pm_qos) as qos, Stack(spec) as stack:
@@ -343,9 +374,13 @@ def main() -> None:
                 echo = agents_round_trip(spec.endpoint, args.pin, echo_robot=True)
                 floor += echo.trips
                 floor_scans += echo.scans
+                both = agents_round_trip(spec.endpoint, args.pin, echo_robot=True, echo_drone=True)
+                bare_floor += both.trips
                 print(
                     f"robot computing nothing: p50 {pct(echo.trips, 0.5) * 1e6:.0f} us "
-                    f"({pct(echo.trips, 0.5) / pct(b, 0.5):.2f}x this round's back-to-back)",
+                    f"({pct(echo.trips, 0.5) / pct(b, 0.5):.2f}x this round's back-to-back); "
+                    f"neither agent computing: {pct(both.trips, 0.5) * 1e6:.0f} us "
+                    f"({pct(both.trips, 0.5) / pct(b, 0.5):.2f}x)",
                     flush=True,
                 )
             run = agents_round_trip(spec.endpoint, args.pin)
@@ -381,6 +416,7 @@ def main() -> None:
                 "... ticks without a scan",
                 [t for t, sc in zip(floor, floor_scans, strict=True) if not sc],
             ),
+            ("pose -> answers, neither agent computing (--floor)", bare_floor),
         ]
     print("| round trip (all rounds) | n | p50 us | p99 us |")
     print("|---|---|---|---|")
@@ -394,7 +430,9 @@ def main() -> None:
     if floor:
         print(
             f"the robot computing nothing: {pct(floor, 0.5) / pct(bare, 0.5):.2f}x the "
-            f"back-to-back ping-pong, {pct(floor, 0.5) / pct(paced, 0.5):.2f}x the paced one"
+            f"back-to-back ping-pong, {pct(floor, 0.5) / pct(paced, 0.5):.2f}x the paced one; "
+            f"neither agent computing: {pct(bare_floor, 0.5) / pct(bare, 0.5):.2f}x and "
+            f"{pct(bare_floor, 0.5) / pct(paced, 0.5):.2f}x"
         )
     if trace_dir is not None:
         print("\nwhere the time goes (last round, median us per tick):")
