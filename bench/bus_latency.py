@@ -67,25 +67,33 @@ PONG = textwrap.dedent("""
 """)
 
 
-# the robot agent's stand-in for --floor: the project's bus and messages, no control at all
-ECHO_ROBOT = textwrap.dedent("""
+# an agent's stand-in for --floor (argv: endpoint, role): the project's bus and messages, no
+# control at all. The robot answers each tick with a zero command; the drone with a setpoint at
+# its own pose, and no plan.
+ECHO_AGENT = textwrap.dedent("""
     import signal, sys, threading
     sys.path.insert(0, %r)
     from shared.bus import Bus, bus_config
     from shared.keys import Keys
-    from shared.messages import RobotCommand
+    from shared.messages import DroneSetpoint, RobotCommand
+    endpoint, role = sys.argv[1], sys.argv[2]
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     keys = Keys()
-    with Bus(bus_config("client", [sys.argv[1]], None, None), keys, "robot") as bus:
+    with Bus(bus_config("client", [endpoint], None, None), keys, role) as bus:
         world = bus.world_inputs(direct=True)
-        bus.token("robot", keys.robot_id)
+        bus.token(role, keys.drone_id if role == "drone" else keys.robot_id)
         while world.ticks.receive(stop):
             clk = world.clock.drain()[-1]
-            bus.publish(keys.robot_cmd, RobotCommand(
-                t=clk.t, tick=clk.tick, v=0.0, omega=0.0, wheel_left=0.0, wheel_right=0.0,
-                x_ref=(0.0, 0.0), delta=(0.0, 0.0), dx=(0.0, 0.0)))
+            if role == "drone":
+                bus.publish(keys.drone_setpoint, DroneSetpoint(
+                    t=clk.t, tick=clk.tick, position=world.drone_pose.get().position,
+                    velocity=(0.0, 0.0, 0.0), yaw=0.0))
+            else:
+                bus.publish(keys.robot_cmd, RobotCommand(
+                    t=clk.t, tick=clk.tick, v=0.0, omega=0.0, wheel_left=0.0, wheel_right=0.0,
+                    x_ref=(0.0, 0.0), delta=(0.0, 0.0), dx=(0.0, 0.0)))
 """)
 
 
@@ -107,28 +115,6 @@ def cpu_latency_request(on: bool) -> Iterator[bool]:
         yield True
     finally:
         os.close(fd)  # closing the file withdraws the request
-
-
-# the drone agent's stand-in for --floor: a setpoint at its own pose, no planning, no plan
-ECHO_DRONE = textwrap.dedent("""
-    import signal, sys, threading
-    sys.path.insert(0, %r)
-    from shared.bus import Bus, bus_config
-    from shared.keys import Keys
-    from shared.messages import DroneSetpoint
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    keys = Keys()
-    with Bus(bus_config("client", [sys.argv[1]], None, None), keys, "drone") as bus:
-        world = bus.world_inputs(direct=True)
-        bus.token("drone", keys.drone_id)
-        while world.ticks.receive(stop):
-            clk = world.clock.drain()[-1]
-            pose = world.drone_pose.get()
-            bus.publish(keys.drone_setpoint, DroneSetpoint(
-                t=clk.t, tick=clk.tick, position=pose.position, velocity=(0.0, 0.0, 0.0), yaw=0.0))
-""")
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -190,9 +176,8 @@ def agents_round_trip(
 ) -> AgentsRun:
     """One case4 run through both agent processes, the world in this process. ``pin``: the
     robot agent alone on CPU 1; the drone agent and this process (the world) on CPU 0.
-    ``echo_robot``: the robot agent replaced by :data:`ECHO_ROBOT` (the robot then stands
-    still, and the run goes on to the scenario's time limit); ``echo_drone``: the drone agent
-    replaced by :data:`ECHO_DRONE`."""
+    ``echo_robot``, ``echo_drone``: that agent replaced by :data:`ECHO_AGENT` (with the robot's
+    stand-in the robot stands still, and the run goes on to the scenario's time limit)."""
     from shared import trace
     from shared.bus import Bus, bus_config
     from shared.keys import Keys
@@ -206,11 +191,11 @@ def agents_round_trip(
         root = str(Path(__file__).resolve().parents[1])
         drone = stack.start(
             "drone",
-            [sys.executable, "-c", ECHO_DRONE % root, endpoint] if echo_drone else None,
+            [sys.executable, "-c", ECHO_AGENT % root, endpoint, "drone"] if echo_drone else None,
         )
         robot = stack.start(
             "robot",
-            [sys.executable, "-c", ECHO_ROBOT % root, endpoint] if echo_robot else None,
+            [sys.executable, "-c", ECHO_AGENT % root, endpoint, "robot"] if echo_robot else None,
         )
         if pin:
             os.sched_setaffinity(robot.pid, {1})

@@ -365,10 +365,8 @@ class Latest(Generic[M]):
             return self._msg is not None and (predicate is None or predicate(self._msg))
 
         with self._cond:
-            msg = self._msg  # the usual case in lockstep: it is here already
-            if msg is not None and (predicate is None or predicate(msg)):
-                return msg
-            if self._cond.wait_for(ready, timeout):
+            # ready() first: in lockstep the message is usually here already
+            if ready() or self._cond.wait_for(ready, timeout):
                 return self._msg
             return None
 

@@ -94,7 +94,7 @@ class ImpedanceLink:
         self._set_matrices(discretise(params, self._dt))
 
     def _set_matrices(self, matrices: tuple[FloatArray, FloatArray]) -> None:
-        self._phi, self._gamma = matrices
+        """Keep ``Phi`` and ``Gamma`` as the six scalars :meth:`step` multiplies by."""
         phi, gamma = matrices
         self._coeffs = (
             float(phi[0, 0]),
