@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import platform
 import shutil
@@ -59,6 +60,8 @@ PONG = textwrap.dedent("""
     c.insert_json5("mode", '"client"')
     c.insert_json5("connect/endpoints", '["%s"]')
     c.insert_json5("scouting/multicast/enabled", "false")
+    for key, value in %r:
+        c.insert_json5(key, value)
     s = zenoh.open(c)
     pub = s.declare_publisher("bench/pong", express=%s)
     sub = s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload.to_bytes()))
@@ -97,6 +100,21 @@ ECHO_AGENT = textwrap.dedent("""
 """)
 
 
+# --lowlatency: Zenoh's low-latency unicast transport, for every session of the run
+LOWLATENCY_KEYS = (
+    ("transport/unicast/lowlatency", "true"),
+    ("transport/unicast/qos/enabled", "false"),
+)
+LOWLATENCY_JSON5 = "{transport: {unicast: {lowlatency: true, qos: {enabled: false}}}}\n"
+# set by main(): whether the bare ping-pong's two sessions take LOWLATENCY_KEYS
+_LOWLATENCY = [False]
+
+
+def transport_keys() -> tuple[tuple[str, str], ...]:
+    """The transport settings of the bare ping-pong's sessions: the run's, as the stack's."""
+    return LOWLATENCY_KEYS if _LOWLATENCY[0] else ()
+
+
 @contextlib.contextmanager
 def cpu_latency_request(on: bool) -> Iterator[bool]:
     """While open, ask the kernel for 0 µs CPU wake-up latency (PM QoS); yields whether it
@@ -117,6 +135,35 @@ def cpu_latency_request(on: bool) -> Iterator[bool]:
         os.close(fd)  # closing the file withdraws the request
 
 
+# --pin: the router and the robot agent on one CPU, the world and the drone agent on the other
+ROUTER_CPU, WORLD_CPU = 1, 0
+
+
+@contextlib.contextmanager
+def restore_affinity(cpus: set[int]) -> Iterator[None]:
+    """Give the calling thread back ``cpus`` on the way out."""
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, cpus)
+
+
+def pin_process(pid: int, cpus: set[int]) -> int:
+    """Every thread of process ``pid`` onto ``cpus`` (threads it starts later inherit it from
+    theirs); returns how many threads were moved."""
+    tids = os.listdir(f"/proc/{pid}/task")
+    for tid in tids:
+        os.sched_setaffinity(int(tid), cpus)
+    return len(tids)
+
+
+def lowlatency_config(path: Path) -> Path:
+    """A Zenoh config file that asks for the low-latency unicast transport (which needs QoS
+    off), for the router and every client alike."""
+    path.write_text(LOWLATENCY_JSON5)
+    return path
+
+
 def pct(xs: list[float], q: float) -> float:
     xs = sorted(xs)
     return xs[min(len(xs) - 1, int(q * len(xs)))]
@@ -128,12 +175,14 @@ def bare_ping_pong(endpoint: str, n: int, express: bool = True, gap_s: float = 0
     import zenoh
 
     pong = subprocess.Popen(
-        [sys.executable, "-c", PONG % (endpoint, express)], stdin=subprocess.PIPE
+        [sys.executable, "-c", PONG % (endpoint, transport_keys(), express)], stdin=subprocess.PIPE
     )
     c = zenoh.Config()
     c.insert_json5("mode", '"client"')
     c.insert_json5("connect/endpoints", f'["{endpoint}"]')
     c.insert_json5("scouting/multicast/enabled", "false")
+    for key, value in transport_keys():
+        c.insert_json5(key, value)
     s = zenoh.open(c)
     got = threading.Event()
     sub = s.declare_subscriber("bench/pong", lambda smp: got.set())
@@ -197,12 +246,17 @@ def agents_round_trip(
             "robot",
             [sys.executable, "-c", ECHO_AGENT % root, endpoint, "robot"] if echo_robot else None,
         )
+        # the world's thread: this one, given back its CPUs after the run
+        cpus = os.sched_getaffinity(0)
         if pin:
-            os.sched_setaffinity(robot.pid, {1})
-            os.sched_setaffinity(drone.pid, {0})
-            os.sched_setaffinity(0, {0})
+            os.sched_setaffinity(robot.pid, {ROUTER_CPU})
+            os.sched_setaffinity(drone.pid, {WORLD_CPU})
+            os.sched_setaffinity(0, {WORLD_CPU})
         keys = Keys()
-        with Bus(bus_config("client", [endpoint], None, None), keys, "world") as bus:
+        with (
+            restore_affinity(cpus),
+            Bus(bus_config("client", [endpoint], None, None), keys, "world") as bus,
+        ):
             node = WorldNode(bus, keys, load_scenario("case4"), WorldNodeConfig())
             await_, publish_state = node._await, node._publish_state
             done = [0.0]
@@ -241,8 +295,17 @@ HOPS = [
 ]
 
 
-def breakdown(trace_dir: Path, scans: list[bool]) -> list[tuple[str, float, float]]:
-    """Median [us] of each hop of ``HOPS`` over the traced ticks, without and with a scan."""
+# pairs of events whose distance apart, either way round, tells how evenly the router's
+# fan-out and the two answers go: (label, event, event)
+SPREADS = [
+    ("the tick reaches one agent after the other", "drone: rx tick", "robot: rx tick"),
+    ("the answers reach the world apart", "world: rx setpoint", "world: rx cmd"),
+]
+
+
+def _tick_marks(trace_dir: Path, scans: list[bool]) -> list[tuple[dict[str, int], bool]]:
+    """Each traced tick of the last run: the first time [ns] of each "process: mark" in its
+    window (from the world's put to its barrier), and whether it carried a scan."""
     from shared import trace
 
     marks = [
@@ -264,17 +327,31 @@ def breakdown(trace_dir: Path, scans: list[bool]) -> list[tuple[str, float, floa
                 current = None
     # the world's trace holds every round's ticks; the files only this round's processes
     ticks = [tk for tk in ticks if "robot: rx tick" in tk][-len(scans) :]
+    return list(zip(ticks, scans[-len(ticks) :], strict=False))
+
+
+def breakdown(trace_dir: Path, scans: list[bool]) -> list[tuple[str, float, float]]:
+    """Median [us] of each hop of ``HOPS`` over the traced ticks, without and with a scan."""
+    ticks = _tick_marks(trace_dir, scans)
     rows = []
     for label, a, b in HOPS:
         cols = []
         for with_scan in (False, True):
             xs = [
-                (tk[b] - tk[a]) / 1e3
-                for tk, sc in zip(ticks, scans[-len(ticks) :], strict=False)
-                if sc == with_scan and a in tk and b in tk
+                (tk[b] - tk[a]) / 1e3 for tk, sc in ticks if sc == with_scan and a in tk and b in tk
             ]
             cols.append(statistics.median(xs) if xs else float("nan"))
         rows.append((label, cols[0], cols[1]))
+    return rows
+
+
+def spreads(trace_dir: Path, scans: list[bool]) -> list[tuple[str, float, float]]:
+    """p50 and p90 [us] over all traced ticks of how far apart each pair of ``SPREADS`` is."""
+    ticks = _tick_marks(trace_dir, scans)
+    rows = []
+    for label, a, b in SPREADS:
+        xs = [abs(tk[b] - tk[a]) / 1e3 for tk, _ in ticks if a in tk and b in tk]
+        rows.append((label, pct(xs, 0.5), pct(xs, 0.9)) if xs else (label, math.nan, math.nan))
     return rows
 
 
@@ -295,7 +372,15 @@ def main() -> None:
     ap.add_argument(
         "--pin",
         action="store_true",
-        help="Pin the robot agent to CPU 1, the drone agent and the world to CPU 0.",
+        help=(
+            "Pin the router and the robot agent to CPU 1, the world and the drone agent to "
+            "CPU 0 (the router for the whole run: the bare ping-pongs go through it pinned)."
+        ),
+    )
+    ap.add_argument(
+        "--lowlatency",
+        action="store_true",
+        help="Zenoh's low-latency unicast transport (QoS off) for every session of the run.",
     )
     ap.add_argument(
         "--floor",
@@ -349,9 +434,22 @@ def main() -> None:
     bare_floor: list[float] = []
     rows: list[tuple[float, float, float, float]] = []
     run = AgentsRun()
+    if args.lowlatency:
+        # every process of the run reads it: the router, the agents, this one's world
+        from shared.bus import ENV_PREFIX
+
+        conf = lowlatency_config(Path(tempfile.mkdtemp(prefix="swarmvlm-zenoh-")) / "ll.json5")
+        os.environ[ENV_PREFIX + "CONFIG"] = str(conf)
+        _LOWLATENCY[0] = True
     with cpu_latency_request(args.pm_qos) as qos, Stack(spec) as stack:
-        stack.start("router")
+        router = stack.start("router")
         time.sleep(0.5)
+        if args.pin:
+            print(
+                f"--pin: {pin_process(router.pid, {ROUTER_CPU})} router threads on CPU "
+                f"{ROUTER_CPU}",
+                flush=True,
+            )
         # alternate the three, so that a slow spell of the machine falls on all alike
         for _ in range(args.rounds):
             b = bare_ping_pong(spec.endpoint, args.pings)
@@ -379,6 +477,8 @@ def main() -> None:
     print(f"machine: {platform.platform()}, python {platform.python_version()}")
     if args.pm_qos:
         print(f"CPU wake-up latency request of 0 us held for the whole run: {qos}")
+    if args.lowlatency:
+        print("Zenoh low-latency transport (QoS off) in every session, bare ping-pongs included")
     for i, (b50, a50, p50, gap) in enumerate(rows, 1):
         print(
             f"round {i}: bare p50 {b50 * 1e6:.0f} us, agents p50 {a50 * 1e6:.0f} us "
@@ -425,6 +525,11 @@ def main() -> None:
         print("|---|---|---|")
         for label, no, yes in breakdown(trace_dir, run.scans):
             print(f"| {label} | {no:.0f} | {yes:.0f} |")
+        print("\nhow evenly the two agents go (last round, us per tick, either way round):")
+        print("| between | p50 | p90 |")
+        print("|---|---|---|")
+        for label, p50, p90 in spreads(trace_dir, run.scans):
+            print(f"| {label} | {p50:.0f} | {p90:.0f} |")
         shutil.rmtree(trace_dir, ignore_errors=True)
 
 
