@@ -45,7 +45,8 @@ def test_a_traced_process_writes_its_bus_events(router: str, tmp_path: Path) -> 
     events = [e for _, e in files["tracer"]]
     for name in ("put pose", "sent pose", "rx pose", "stored pose"):
         assert name in events
-    i = events.index("put pose")
-    assert events[i + 1] == "sent pose"
+    # each put is followed by its own sent; the receiving thread's marks may fall between
+    puts = [e for e in events if e in ("put pose", "sent pose")]
+    assert puts == ["put pose", "sent pose"] * (len(puts) // 2)
     assert events.index("rx pose") < events.index("stored pose")
     assert not list((tmp_path / "trace").glob("*.tmp"))
