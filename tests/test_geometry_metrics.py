@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from shared.geometry import Arena, Obstacle2D, row_norms
@@ -49,8 +49,21 @@ coord = st.floats(-2.5, 2.5, allow_nan=False)
 # --- Obstacle2D ------------------------------------------------------------------------
 
 
+def near_a_crease(ob: Obstacle2D, x: float, y: float, margin: float = 1e-3) -> bool:
+    """Whether (x, y) lies within ``margin`` of a line where a box's distance field bends
+    (the extension of a side, outside a corner): there a central difference across the
+    bend is no gradient."""
+    if ob.shape == "cylinder":
+        return False
+    c, s = math.cos(ob.yaw), math.sin(ob.yaw)
+    dx, dy = x - ob.center[0], y - ob.center[1]
+    lx, ly = dx * c + dy * s, -dx * s + dy * c
+    return abs(abs(lx) - ob.size[0]) < margin or abs(abs(ly) - ob.size[1]) < margin
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.sampled_from(range(len(SHAPES))), coord, coord)
+@example(1, 0.5, 1.0)  # straight above a corner, on a side's extension: once found by chance
 def test_distance_and_distance_normal_agree(index: int, x: float, y: float) -> None:
     ob = SHAPES[index]
     d_vec = float(ob.distance(np.array([x, y]))[0])
@@ -58,8 +71,9 @@ def test_distance_and_distance_normal_agree(index: int, x: float, y: float) -> N
     assert d == pytest.approx(d_vec, abs=1e-12)
     assert math.hypot(nx, ny) == pytest.approx(1.0)
     if d > 1e-3:
-        # outside, the normal is the distance field's gradient
-        np.testing.assert_allclose([nx, ny], ob.normal(np.array([x, y])), atol=1e-5)
+        # outside, the normal is the distance field's gradient (where it has one)
+        if not near_a_crease(ob, x, y):
+            np.testing.assert_allclose([nx, ny], ob.normal(np.array([x, y])), atol=1e-5)
         # and stepping along it increases the distance by the step
         step = 1e-3
         assert float(ob.distance(np.array([x + step * nx, y + step * ny]))[0]) == pytest.approx(
