@@ -52,16 +52,19 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import zenoh
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from shared.bus import ENV_PREFIX  # noqa: E402
+
 PONG = textwrap.dedent("""
-    import sys, time, zenoh
-    c = zenoh.Config()
+    import os, sys, time, zenoh
+    conf = os.environ.get(%r)  # the run's Zenoh config file, as the stack's processes read it
+    c = zenoh.Config.from_file(conf) if conf else zenoh.Config()
     c.insert_json5("mode", '"client"')
     c.insert_json5("connect/endpoints", '["%s"]')
     c.insert_json5("scouting/multicast/enabled", "false")
-    for key, value in %r:
-        c.insert_json5(key, value)
     s = zenoh.open(c)
     pub = s.declare_publisher("bench/pong", express=%s)
     sub = s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload.to_bytes()))
@@ -100,19 +103,17 @@ ECHO_AGENT = textwrap.dedent("""
 """)
 
 
-# --lowlatency: Zenoh's low-latency unicast transport, for every session of the run
-LOWLATENCY_KEYS = (
-    ("transport/unicast/lowlatency", "true"),
-    ("transport/unicast/qos/enabled", "false"),
-)
+# the variable every process of the stack reads its Zenoh config file from
+ZENOH_CONFIG_ENV = ENV_PREFIX + "CONFIG"
+# --lowlatency: Zenoh's low-latency unicast transport (it needs QoS off)
 LOWLATENCY_JSON5 = "{transport: {unicast: {lowlatency: true, qos: {enabled: false}}}}\n"
-# set by main(): whether the bare ping-pong's two sessions take LOWLATENCY_KEYS
-_LOWLATENCY = [False]
 
 
-def transport_keys() -> tuple[tuple[str, str], ...]:
-    """The transport settings of the bare ping-pong's sessions: the run's, as the stack's."""
-    return LOWLATENCY_KEYS if _LOWLATENCY[0] else ()
+def zenoh_base_config() -> zenoh.Config:
+    """A bare ping-pong session's config before its own settings: the run's Zenoh config file
+    (``ZENOH_CONFIG_ENV``), which the stack's processes start from too."""
+    conf = os.environ.get(ZENOH_CONFIG_ENV)
+    return zenoh.Config.from_file(conf) if conf else zenoh.Config()
 
 
 @contextlib.contextmanager
@@ -157,13 +158,6 @@ def pin_process(pid: int, cpus: set[int]) -> int:
     return len(tids)
 
 
-def lowlatency_config(path: Path) -> Path:
-    """A Zenoh config file that asks for the low-latency unicast transport (which needs QoS
-    off), for the router and every client alike."""
-    path.write_text(LOWLATENCY_JSON5)
-    return path
-
-
 def pct(xs: list[float], q: float) -> float:
     xs = sorted(xs)
     return xs[min(len(xs) - 1, int(q * len(xs)))]
@@ -172,17 +166,13 @@ def pct(xs: list[float], q: float) -> float:
 def bare_ping_pong(endpoint: str, n: int, express: bool = True, gap_s: float = 0.0) -> list[float]:
     """Round trips [s] of ``n`` pings (after 100 of warm-up); ``gap_s``: between a pong and
     the next ping this process computes (spins) that long."""
-    import zenoh
-
     pong = subprocess.Popen(
-        [sys.executable, "-c", PONG % (endpoint, transport_keys(), express)], stdin=subprocess.PIPE
+        [sys.executable, "-c", PONG % (ZENOH_CONFIG_ENV, endpoint, express)], stdin=subprocess.PIPE
     )
-    c = zenoh.Config()
+    c = zenoh_base_config()
     c.insert_json5("mode", '"client"')
     c.insert_json5("connect/endpoints", f'["{endpoint}"]')
     c.insert_json5("scouting/multicast/enabled", "false")
-    for key, value in transport_keys():
-        c.insert_json5(key, value)
     s = zenoh.open(c)
     got = threading.Event()
     sub = s.declare_subscriber("bench/pong", lambda smp: got.set())
@@ -224,7 +214,8 @@ def agents_round_trip(
     endpoint: str, pin: bool = False, echo_robot: bool = False, echo_drone: bool = False
 ) -> AgentsRun:
     """One case4 run through both agent processes, the world in this process. ``pin``: the
-    robot agent alone on CPU 1; the drone agent and this process (the world) on CPU 0.
+    robot agent on ``ROUTER_CPU`` (with the router, which ``main`` pins), the drone agent and
+    this thread (the world) on ``WORLD_CPU``.
     ``echo_robot``, ``echo_drone``: that agent replaced by :data:`ECHO_AGENT` (with the robot's
     stand-in the robot stands still, and the run goes on to the scenario's time limit)."""
     from shared import trace
@@ -385,7 +376,10 @@ def main() -> None:
     ap.add_argument(
         "--floor",
         action="store_true",
-        help="Also run each round with a robot that answers every tick at once, computing nothing.",
+        help=(
+            "Also run each round with a robot that answers every tick at once, computing "
+            "nothing, and with both agents replaced so."
+        ),
     )
     ap.add_argument(
         "--pm-qos",
@@ -435,12 +429,11 @@ def main() -> None:
     rows: list[tuple[float, float, float, float]] = []
     run = AgentsRun()
     if args.lowlatency:
-        # every process of the run reads it: the router, the agents, this one's world
-        from shared.bus import ENV_PREFIX
-
-        conf = lowlatency_config(Path(tempfile.mkdtemp(prefix="swarmvlm-zenoh-")) / "ll.json5")
-        os.environ[ENV_PREFIX + "CONFIG"] = str(conf)
-        _LOWLATENCY[0] = True
+        # every process of the run reads it: the router, the agents, this one's world and the
+        # bare ping-pong's two ends
+        conf = Path(tempfile.mkdtemp(prefix="swarmvlm-zenoh-")) / "lowlatency.json5"
+        conf.write_text(LOWLATENCY_JSON5)
+        os.environ[ZENOH_CONFIG_ENV] = str(conf)
     with cpu_latency_request(args.pm_qos) as qos, Stack(spec) as stack:
         router = stack.start("router")
         time.sleep(0.5)
