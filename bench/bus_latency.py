@@ -67,7 +67,7 @@ PONG = textwrap.dedent("""
     c.insert_json5("scouting/multicast/enabled", "false")
     s = zenoh.open(c)
     pub = s.declare_publisher("bench/pong", express=%s)
-    sub = s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload.to_bytes()))
+    sub = s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload))
     sys.stdin.read()
     s.close()
 """)
@@ -136,6 +136,9 @@ def cpu_latency_request(on: bool) -> Iterator[bool]:
         os.close(fd)  # closing the file withdraws the request
 
 
+# a bare ping whose pong takes longer than this fails the run [s]
+PONG_TIMEOUT_S = 2.0
+
 # --pin: the router and the robot agent on one CPU, the world and the drone agent on the other
 ROUTER_CPU, WORLD_CPU = 1, 0
 
@@ -165,7 +168,13 @@ def pct(xs: list[float], q: float) -> float:
 
 def bare_ping_pong(endpoint: str, n: int, express: bool = True, gap_s: float = 0.0) -> list[float]:
     """Round trips [s] of ``n`` pings (after 100 of warm-up); ``gap_s``: between a pong and
-    the next ping this process computes (spins) that long."""
+    the next ping this process computes (spins) that long.
+
+    The pinger is zenoh-python's own ``z_ping``: the pong is taken off the subscriber's
+    default channel with a blocking ``recv`` on this thread, as the agents take their ticks
+    (``shared.bus.DirectChannel``). A callback that sets an event for this thread to wake on
+    costs one more hand-over, about a tenth of a round trip here. A pong that does not come
+    within ``PONG_TIMEOUT_S`` fails the run (a watchdog wakes the ``recv``)."""
     pong = subprocess.Popen(
         [sys.executable, "-c", PONG % (ZENOH_CONFIG_ENV, endpoint, express)], stdin=subprocess.PIPE
     )
@@ -174,26 +183,44 @@ def bare_ping_pong(endpoint: str, n: int, express: bool = True, gap_s: float = 0
     c.insert_json5("connect/endpoints", f'["{endpoint}"]')
     c.insert_json5("scouting/multicast/enabled", "false")
     s = zenoh.open(c)
-    got = threading.Event()
-    sub = s.declare_subscriber("bench/pong", lambda smp: got.set())
+    sub = s.declare_subscriber("bench/pong")
     pub = s.declare_publisher("bench/ping", express=express)
     payload = b"x" * 200
     out: list[float] = []
+    # the watchdog: the time of the ping in flight (0 while none is), and a stop
+    in_flight = [0.0]
+    done = threading.Event()
+
+    def watchdog() -> None:
+        while not done.wait(0.25):
+            if in_flight[0] and time.perf_counter() - in_flight[0] > PONG_TIMEOUT_S:
+                # an empty sample for this session alone wakes the recv: no pong is empty
+                s.put("bench/pong", b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+                in_flight[0] = 0.0
+
+    guard = threading.Thread(target=watchdog, name="ping-watchdog", daemon=True)
     try:
         time.sleep(1.0)
+        guard.start()
         for i in range(n + 100):
-            got.clear()
             t0 = time.perf_counter()
+            in_flight[0] = t0
             pub.put(payload)
-            if not got.wait(2.0):
-                continue
+            sample = sub.recv()
+            t1 = time.perf_counter()
+            in_flight[0] = 0.0
+            if not len(sample.payload):
+                raise RuntimeError(f"bare ping-pong: no pong within {PONG_TIMEOUT_S:.0f} s")
             if i >= 100:  # warm-up
-                out.append(time.perf_counter() - t0)
+                out.append(t1 - t0)
             if gap_s > 0:
                 until = time.perf_counter() + gap_s
                 while time.perf_counter() < until:
                     pass
     finally:
+        done.set()
+        if guard.is_alive():
+            guard.join()
         sub.undeclare()
         s.close()
         pong.communicate(b"", timeout=10)
