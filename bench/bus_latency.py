@@ -48,9 +48,10 @@ import tempfile
 import textwrap
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -166,15 +167,18 @@ def pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, int(q * len(xs)))]
 
 
-def bare_ping_pong(endpoint: str, n: int, express: bool = True, gap_s: float = 0.0) -> list[float]:
+def bare_ping_pong(
+    endpoint: str, n: int, express: bool = True, gap_s: float = 0.0, event: bool = False
+) -> list[float]:
     """Round trips [s] of ``n`` pings (after 100 of warm-up); ``gap_s``: between a pong and
     the next ping this process computes (spins) that long.
 
     The pinger is zenoh-python's own ``z_ping``: the pong is taken off the subscriber's
     default channel with a blocking ``recv`` on this thread, as the agents take their ticks
-    (``shared.bus.DirectChannel``). A callback that sets an event for this thread to wake on
-    costs one more hand-over, about a tenth of a round trip here. A pong that does not come
-    within ``PONG_TIMEOUT_S`` fails the run (a watchdog wakes the ``recv``)."""
+    (``shared.bus.DirectChannel``). ``event``: instead, a callback sets an event that this
+    thread waits on (this benchmark's pinger until the eighth session), one hand-over more
+    (``--compare-pinger``). A pong that does not come within ``PONG_TIMEOUT_S`` fails the run
+    (a watchdog wakes the wait)."""
     pong = subprocess.Popen(
         [sys.executable, "-c", PONG % (ZENOH_CONFIG_ENV, endpoint, express)], stdin=subprocess.PIPE
     )
@@ -183,7 +187,19 @@ def bare_ping_pong(endpoint: str, n: int, express: bool = True, gap_s: float = 0
     c.insert_json5("connect/endpoints", f'["{endpoint}"]')
     c.insert_json5("scouting/multicast/enabled", "false")
     s = zenoh.open(c)
-    sub = s.declare_subscriber("bench/pong")
+    got = threading.Event()
+    last: list[zenoh.Sample] = []
+
+    def on_pong(sample: zenoh.Sample) -> None:
+        last[:] = [sample]
+        got.set()
+
+    recv: Callable[[], zenoh.Sample] | None = None
+    if event:
+        sub: zenoh.Subscriber[Any] = s.declare_subscriber("bench/pong", on_pong)
+    else:
+        channel = s.declare_subscriber("bench/pong")
+        sub, recv = channel, channel.recv
     pub = s.declare_publisher("bench/ping", express=express)
     payload = b"x" * 200
     out: list[float] = []
@@ -205,8 +221,14 @@ def bare_ping_pong(endpoint: str, n: int, express: bool = True, gap_s: float = 0
         for i in range(n + 100):
             t0 = time.perf_counter()
             in_flight[0] = t0
-            pub.put(payload)
-            sample = sub.recv()
+            if recv is not None:
+                pub.put(payload)
+                sample = recv()
+            else:
+                got.clear()
+                pub.put(payload)
+                got.wait()
+                sample = last[0]
             t1 = time.perf_counter()
             in_flight[0] = 0.0
             if not len(sample.payload):
@@ -388,6 +410,14 @@ def main() -> None:
         help="Only the bare ping-pong, with and without express publishers.",
     )
     ap.add_argument(
+        "--compare-pinger",
+        action="store_true",
+        help=(
+            "Only the bare ping-pong, its pinger taking the pong off the subscriber's channel "
+            "(zenoh-python's z_ping, the baseline) and from a callback setting an event."
+        ),
+    )
+    ap.add_argument(
         "--pin",
         action="store_true",
         help=(
@@ -432,6 +462,26 @@ def main() -> None:
                     f"express={express}: p50 {pct(xs, 0.5) * 1e6:.0f} us, "
                     f"p99 {pct(xs, 0.99) * 1e6:.0f} us"
                 )
+        return
+    if args.compare_pinger:
+        from sim.launcher import Stack, StackSpec
+
+        spec = StackSpec()
+        pooled: dict[bool, list[float]] = {False: [], True: []}
+        with Stack(spec) as stack:
+            stack.start("router")
+            time.sleep(0.5)
+            for r in range(args.rounds):
+                for event in (False, True) if r % 2 == 0 else (True, False):
+                    pooled[event] += bare_ping_pong(spec.endpoint, args.pings, event=event)
+        recv_p50, event_p50 = pct(pooled[False], 0.5), pct(pooled[True], 0.5)
+        for event, name in ((False, "recv on the channel (z_ping)"), (True, "callback + event")):
+            xs = pooled[event]
+            print(
+                f"{name}: p50 {pct(xs, 0.5) * 1e6:.0f} us, p99 {pct(xs, 0.99) * 1e6:.0f} us "
+                f"({len(xs)} pings, {args.rounds} alternating rounds)"
+            )
+        print(f"callback + event / recv: {event_p50 / recv_p50:.2f}x")
         return
     from sim.launcher import Stack, StackSpec
 
