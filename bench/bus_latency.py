@@ -7,9 +7,11 @@ The round trip is what the world waits for each lockstep tick: from the moment t
 tick's message starts to go out (both poses, the lidar scan on scan ticks, the clock, in one
 ``WorldTick``), to holding both agents' answers (the drone's setpoint and the
 robot's command), with the real drone and robot agent processes computing in between
-(replica case4, the whole run). The baseline is a second process echoing 200-byte
-payloads, through the same router on the same machine, with the same publisher settings
-as the project's bus (express, no batching), measured two ways:
+(replica case4, the whole run). The baseline is zenoh-python's own ``z_ping``/``z_pong``:
+a second process echoing 200-byte payloads from its subscriber's callback, and this one
+taking each pong off its subscriber's channel with a blocking ``recv``, through the same
+router on the same machine, with the same publisher settings as the project's bus (express,
+no batching), measured two ways:
 
 - back to back: the next ping as soon as the pong is in (the issue's baseline);
 - paced: between pings the pinging process computes for as long as the world does between
