@@ -189,15 +189,16 @@ def bare_ping_pong(
     c.insert_json5("connect/endpoints", f'["{endpoint}"]')
     c.insert_json5("scouting/multicast/enabled", "false")
     s = zenoh.open(c)
+    # event: the callback keeps the pong and sets ``got``; else ``recv`` takes it off the channel
     got = threading.Event()
     last: list[zenoh.Sample] = []
-
-    def on_pong(sample: zenoh.Sample) -> None:
-        last[:] = [sample]
-        got.set()
-
     recv: Callable[[], zenoh.Sample] | None = None
     if event:
+
+        def on_pong(sample: zenoh.Sample) -> None:
+            last[:] = [sample]
+            got.set()
+
         sub: zenoh.Subscriber[Any] = s.declare_subscriber("bench/pong", on_pong)
     else:
         channel = s.declare_subscriber("bench/pong")
@@ -397,6 +398,31 @@ def spreads(trace_dir: Path, scans: list[bool]) -> list[tuple[str, float, float]
     return rows
 
 
+def compare_bare(
+    pings: int, rounds: int, variants: dict[str, dict[str, bool]]
+) -> dict[str, list[float]]:
+    """Bare ping-pongs alone through one router: each round runs every variant (keyword
+    arguments of :func:`bare_ping_pong`, by name), in an order that turns round each round;
+    prints and returns each variant's round trips [s], pooled over the rounds."""
+    from sim.launcher import Stack, StackSpec
+
+    spec = StackSpec()
+    names = list(variants)
+    pooled: dict[str, list[float]] = {name: [] for name in names}
+    with Stack(spec) as stack:
+        stack.start("router")
+        time.sleep(0.5)
+        for r in range(rounds):
+            for name in names if r % 2 == 0 else names[::-1]:
+                pooled[name] += bare_ping_pong(spec.endpoint, pings, **variants[name])
+    for name, xs in pooled.items():
+        print(
+            f"{name}: p50 {pct(xs, 0.5) * 1e6:.0f} us, p99 {pct(xs, 0.99) * 1e6:.0f} us "
+            f"({len(xs)} pings, {rounds} alternating rounds)"
+        )
+    return pooled
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pings", type=int, default=1000, help="Bare round trips per round.")
@@ -409,7 +435,7 @@ def main() -> None:
     ap.add_argument(
         "--compare-express",
         action="store_true",
-        help="Only the bare ping-pong, with and without express publishers.",
+        help="Only the bare ping-pong, with and without express publishers (--rounds of each).",
     )
     ap.add_argument(
         "--compare-pinger",
@@ -452,38 +478,19 @@ def main() -> None:
     )
     args = ap.parse_args()
     if args.compare_express:
-        from sim.launcher import Stack, StackSpec
-
-        spec = StackSpec()
-        with Stack(spec) as stack:
-            stack.start("router")
-            time.sleep(0.5)
-            for express in (False, True):
-                xs = bare_ping_pong(spec.endpoint, args.pings, express)
-                print(
-                    f"express={express}: p50 {pct(xs, 0.5) * 1e6:.0f} us, "
-                    f"p99 {pct(xs, 0.99) * 1e6:.0f} us"
-                )
+        compare_bare(
+            args.pings,
+            args.rounds,
+            {"express=False": {"express": False}, "express=True": {"express": True}},
+        )
         return
     if args.compare_pinger:
-        from sim.launcher import Stack, StackSpec
-
-        spec = StackSpec()
-        pooled: dict[bool, list[float]] = {False: [], True: []}
-        with Stack(spec) as stack:
-            stack.start("router")
-            time.sleep(0.5)
-            for r in range(args.rounds):
-                for event in (False, True) if r % 2 == 0 else (True, False):
-                    pooled[event] += bare_ping_pong(spec.endpoint, args.pings, event=event)
-        recv_p50, event_p50 = pct(pooled[False], 0.5), pct(pooled[True], 0.5)
-        for event, name in ((False, "recv on the channel (z_ping)"), (True, "callback + event")):
-            xs = pooled[event]
-            print(
-                f"{name}: p50 {pct(xs, 0.5) * 1e6:.0f} us, p99 {pct(xs, 0.99) * 1e6:.0f} us "
-                f"({len(xs)} pings, {args.rounds} alternating rounds)"
-            )
-        print(f"callback + event / recv: {event_p50 / recv_p50:.2f}x")
+        recv_name, event_name = "recv on the channel (z_ping)", "callback + event"
+        pooled = compare_bare(
+            args.pings, args.rounds, {recv_name: {"event": False}, event_name: {"event": True}}
+        )
+        ratio = pct(pooled[event_name], 0.5) / pct(pooled[recv_name], 0.5)
+        print(f"callback + event / recv: {ratio:.2f}x")
         return
     from sim.launcher import Stack, StackSpec
 
