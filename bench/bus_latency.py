@@ -25,13 +25,14 @@ Each round runs the three in turn (back-to-back, agents, paced), and the rounds 
 only) for the whole run, bare ping-pongs and agents alike: idle cores then poll instead of
 halting, which shows how much of each round trip is the machine waking its cores.
 ``--trace`` records the bus's events in every process (``shared.trace``) and prints where
-the round trip's time goes, hop by hop, for ticks with and without a scan. ``--floor`` adds
-to each round a run with the robot agent replaced by a process that computes nothing: it
-takes each tick off the bus with the project's own code and answers it with a zero command
-at once (the drone agent stays real), which is what the world, the bus and the drone cost
-before the robot's control period adds anything; and a run with the drone agent replaced
-too, by a process that answers each tick with a setpoint at its own pose: what the world and
-the bus cost with two answers and no control at all.
+the round trip's time goes, hop by hop along each agent's path, for ticks with and without a
+scan, and how often each agent was the last to answer. ``--floor`` adds to each round a run
+with the robot agent replaced by a process that computes nothing: it takes each tick off the
+bus with the project's own code and answers it with a zero command at once (the drone agent
+stays real), which is what the world, the bus and the drone cost before the robot's control
+period adds anything; and a run with the drone agent replaced too, by a process that answers
+each tick with a setpoint at its own pose: what the world and the bus cost with two answers
+and no control at all.
 """
 
 from __future__ import annotations
@@ -324,25 +325,40 @@ def agents_round_trip(
     return run
 
 
-# the robot's path through a tick, from the trace: (label, from event, to event); events are
-# "process: mark", the first of each in the tick's window
+# each agent's path through a tick, from the trace: (label, from event, to event); events are
+# "process: mark", the first of each in the tick's window. The world takes the drone's setpoint
+# before the robot's command (WorldNode._await), so the command's last hop includes any wait
+# behind the setpoint; the setpoint's is its transit alone.
 HOPS = [
     ("world encodes and puts the tick", "world: put tick", "world: sent tick"),
-    ("tick in transit, world -> router -> robot", "world: sent tick", "robot: rx tick"),
+    ("robot: tick in transit, world -> router -> robot", "world: sent tick", "robot: rx tick"),
     ("robot decodes and stores the tick", "robot: rx tick", "robot: stored tick"),
     ("robot's control period (to its put)", "robot: stored tick", "robot: put cmd"),
     ("robot encodes and puts the command", "robot: put cmd", "robot: sent cmd"),
-    ("command in transit, robot -> router -> world", "robot: sent cmd", "world: rx cmd"),
+    (
+        "command to the world's loop (transit, and any wait behind the setpoint)",
+        "robot: sent cmd",
+        "world: rx cmd",
+    ),
     ("world decodes and stores the command", "world: rx cmd", "world: stored cmd"),
     ("world's barrier sees it", "world: stored cmd", "world: answers in"),
+    ("drone: tick in transit, world -> router -> drone", "world: sent tick", "drone: rx tick"),
+    ("drone decodes and stores the tick", "drone: rx tick", "drone: stored tick"),
+    ("drone's control period (to its put)", "drone: stored tick", "drone: put setpoint"),
+    ("drone encodes and puts the setpoint", "drone: put setpoint", "drone: sent setpoint"),
+    ("setpoint in transit, drone -> router -> world", "drone: sent setpoint", "world: rx setpoint"),
+    ("world decodes and stores the setpoint", "world: rx setpoint", "world: stored setpoint"),
 ]
+
+# the robot's answer went out after the drone's: the robot was the last to answer
+LAST_TO_ANSWER = ("drone: sent setpoint", "robot: sent cmd")
 
 
 # pairs of events whose distance apart, either way round, tells how evenly the router's
-# fan-out and the two answers go: (label, event, event)
+# fan-out and the world's taking of the two answers go: (label, event, event)
 SPREADS = [
     ("the tick reaches one agent after the other", "drone: rx tick", "robot: rx tick"),
-    ("the answers reach the world apart", "world: rx setpoint", "world: rx cmd"),
+    ("the world takes the two answers apart", "world: rx setpoint", "world: rx cmd"),
 ]
 
 
@@ -386,6 +402,18 @@ def breakdown(trace_dir: Path, scans: list[bool]) -> list[tuple[str, float, floa
             cols.append(statistics.median(xs) if xs else float("nan"))
         rows.append((label, cols[0], cols[1]))
     return rows
+
+
+def robot_last(trace_dir: Path, scans: list[bool]) -> tuple[float, float]:
+    """The share of traced ticks, without and with a scan, whose robot command was sent after
+    the drone's setpoint (both marks in one machine's monotonic clock)."""
+    ticks = _tick_marks(trace_dir, scans)
+    a, b = LAST_TO_ANSWER
+    shares = []
+    for with_scan in (False, True):
+        xs = [tk[b] > tk[a] for tk, sc in ticks if sc == with_scan and a in tk and b in tk]
+        shares.append(sum(xs) / len(xs) if xs else math.nan)
+    return shares[0], shares[1]
 
 
 def spreads(trace_dir: Path, scans: list[bool]) -> list[tuple[str, float, float]]:
@@ -604,6 +632,11 @@ def main() -> None:
         print("|---|---|---|")
         for label, no, yes in breakdown(trace_dir, run.scans):
             print(f"| {label} | {no:.0f} | {yes:.0f} |")
+        no, yes = robot_last(trace_dir, run.scans)
+        print(
+            f"\nthe robot answered after the drone (its command sent after the setpoint) on "
+            f"{no:.0%} of the ticks without a scan and {yes:.0%} of those with one"
+        )
         print("\nhow evenly the two agents go (last round, us per tick, either way round):")
         print("| between | p50 | p90 |")
         print("|---|---|---|")
