@@ -362,7 +362,11 @@ SPREADS = [
 ]
 
 
-def _tick_marks(trace_dir: Path, scans: list[bool]) -> list[tuple[dict[str, int], bool]]:
+# the traced ticks of a run: each one's first time [ns] of every "process: mark", and its scan
+Ticks = list[tuple[dict[str, int], bool]]
+
+
+def _tick_marks(trace_dir: Path, scans: list[bool]) -> Ticks:
     """Each traced tick of the last run: the first time [ns] of each "process: mark" in its
     window (from the world's put to its barrier), and whether it carried a scan."""
     from shared import trace
@@ -389,9 +393,8 @@ def _tick_marks(trace_dir: Path, scans: list[bool]) -> list[tuple[dict[str, int]
     return list(zip(ticks, scans[-len(ticks) :], strict=False))
 
 
-def breakdown(trace_dir: Path, scans: list[bool]) -> list[tuple[str, float, float]]:
+def breakdown(ticks: Ticks) -> list[tuple[str, float, float]]:
     """Median [us] of each hop of ``HOPS`` over the traced ticks, without and with a scan."""
-    ticks = _tick_marks(trace_dir, scans)
     rows = []
     for label, a, b in HOPS:
         cols = []
@@ -404,10 +407,9 @@ def breakdown(trace_dir: Path, scans: list[bool]) -> list[tuple[str, float, floa
     return rows
 
 
-def robot_last(trace_dir: Path, scans: list[bool]) -> tuple[float, float]:
+def robot_last(ticks: Ticks) -> tuple[float, float]:
     """The share of traced ticks, without and with a scan, whose robot command was sent after
     the drone's setpoint (both marks in one machine's monotonic clock)."""
-    ticks = _tick_marks(trace_dir, scans)
     a, b = LAST_TO_ANSWER
     shares = []
     for with_scan in (False, True):
@@ -416,9 +418,8 @@ def robot_last(trace_dir: Path, scans: list[bool]) -> tuple[float, float]:
     return shares[0], shares[1]
 
 
-def spreads(trace_dir: Path, scans: list[bool]) -> list[tuple[str, float, float]]:
+def spreads(ticks: Ticks) -> list[tuple[str, float, float]]:
     """p50 and p90 [us] over all traced ticks of how far apart each pair of ``SPREADS`` is."""
-    ticks = _tick_marks(trace_dir, scans)
     rows = []
     for label, a, b in SPREADS:
         xs = [abs(tk[b] - tk[a]) / 1e3 for tk, _ in ticks if a in tk and b in tk]
@@ -542,13 +543,15 @@ def main() -> None:
     bare_floor: list[float] = []
     rows: list[tuple[float, float, float, float]] = []
     run = AgentsRun()
+    run_files = contextlib.ExitStack()  # what the run writes for itself, removed after it
     if args.lowlatency:
         # every process of the run reads it: the router, the agents, this one's world and the
         # bare ping-pong's two ends
-        conf = Path(tempfile.mkdtemp(prefix="swarmvlm-zenoh-")) / "lowlatency.json5"
+        conf_dir = run_files.enter_context(tempfile.TemporaryDirectory(prefix="swarmvlm-zenoh-"))
+        conf = Path(conf_dir) / "lowlatency.json5"
         conf.write_text(LOWLATENCY_JSON5)
         os.environ[ZENOH_CONFIG_ENV] = str(conf)
-    with cpu_latency_request(args.pm_qos) as qos, Stack(spec) as stack:
+    with run_files, cpu_latency_request(args.pm_qos) as qos, Stack(spec) as stack:
         router = stack.start("router")
         time.sleep(0.5)
         if args.pin:
@@ -630,9 +633,10 @@ def main() -> None:
         print("\nwhere the time goes (last round, median us per tick):")
         print("| hop | no scan | scan |")
         print("|---|---|---|")
-        for label, no, yes in breakdown(trace_dir, run.scans):
+        ticks = _tick_marks(trace_dir, run.scans)
+        for label, no, yes in breakdown(ticks):
             print(f"| {label} | {no:.0f} | {yes:.0f} |")
-        no, yes = robot_last(trace_dir, run.scans)
+        no, yes = robot_last(ticks)
         print(
             f"\nthe robot answered after the drone (its command sent after the setpoint) on "
             f"{no:.0%} of the ticks without a scan and {yes:.0%} of those with one"
@@ -640,7 +644,7 @@ def main() -> None:
         print("\nhow evenly the two agents go (last round, us per tick, either way round):")
         print("| between | p50 | p90 |")
         print("|---|---|---|")
-        for label, p50, p90 in spreads(trace_dir, run.scans):
+        for label, p50, p90 in spreads(ticks):
             print(f"| {label} | {p50:.0f} | {p90:.0f} |")
         shutil.rmtree(trace_dir, ignore_errors=True)
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.geometry import FloatArray, Footprint
+from shared.geometry import FloatArray, Footprint, row_norms
 
 
 @dataclass(frozen=True)
@@ -138,17 +138,14 @@ class SafetyLayer:
         reach = half_diagonal + abs(v) * cfg.horizon_s + 0.3
         sweep = (abs(v) + abs(w) * half_diagonal) * cfg.horizon_s
         if len(pts):
-            rel = pts - pos_w
-            sq = rel * rel
-            d2 = sq[:, 0] + sq[:, 1]
+            d_centre = row_norms(pts - pos_w)
             # no point within reach of any pose over the horizon: nothing to check (the
-            # reported clearance is then a lower bound from the centre distances; the root of
-            # the smallest square is the smallest distance, to the last bit)
-            lower = math.sqrt(float(d2.min())) - half_diagonal
+            # reported clearance is then a lower bound from the centre distances)
+            lower = float(d_centre.min()) - half_diagonal
             if lower - sweep > cfg.min_clearance:
                 self.last_clearance = lower
                 return v, w, False
-            pts = pts[np.sqrt(d2) < reach]
+            pts = pts[d_centre < reach]
         if len(pts) == 0:
             now = predicted = math.inf
         else:
