@@ -6,7 +6,8 @@
 Off unless ``SWARMVLM_TRACE_DIR`` is set when the process starts; :func:`mark` then costs one
 function call. When on, the bus marks each publish (``put`` before encoding, ``sent`` once
 Zenoh has it), each receipt (``rx`` as the payload is taken, ``stored`` once it is decoded and
-handed over) with the key's last segment, and each process writes its marks to
+handed over) with the key's last segment, the drone and robot agents mark their control
+law's start and end (``control in``, ``control out``), and each process writes its marks to
 ``DIR/<process>-<pid>.tsv`` at exit: one ``time_ns<TAB>event`` line each. Times are
 ``time.perf_counter_ns()``, CLOCK_MONOTONIC on Linux, so the files of one machine's
 processes share a time base.

@@ -1,5 +1,6 @@
 """shared.trace: off by default; with SWARMVLM_TRACE_DIR set, a real process marks its bus
-events and writes them at exit, in one time base with its neighbours."""
+events (and an agent its control law) and writes them at exit, in one time base with its
+neighbours."""
 
 from __future__ import annotations
 
@@ -9,7 +10,21 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
+import pytest
+
+import agents.drone.node
+import agents.robot.node
+import shared.bus
+from agents.drone.agent import DroneAgent
+from agents.drone.node import DroneNode, DroneNodeConfig
+from agents.robot.agent import RobotAgent
+from agents.robot.node import RobotNode, RobotNodeConfig
 from shared import trace
+from shared.bus import Bus, BusConfig
+from shared.keys import Keys
+from shared.messages import Pose
+from sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,3 +65,55 @@ def test_a_traced_process_writes_its_bus_events(router: str, tmp_path: Path) -> 
     assert puts == ["put pose", "sent pose"] * (len(puts) // 2)
     assert events.index("rx pose") < events.index("stored pose")
     assert not list((tmp_path / "trace").glob("*.tmp"))
+
+
+@pytest.fixture
+def tracing(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """Tracing on in this process for one test, as SWARMVLM_TRACE_DIR at start-up turns it on
+    (the modules read it at import); nothing is written at exit once the test has ended."""
+    monkeypatch.setattr(trace, "_DIR", str(tmp_path))
+    monkeypatch.setattr(trace, "_EVENTS", [])
+    for module in (shared.bus, agents.drone.node, agents.robot.node):
+        monkeypatch.setattr(module, "_TRACE", True)
+
+
+def _marks(names: tuple[str, ...]) -> list[str]:
+    return [e for _, e in trace.events() if e in names]
+
+
+def _pose(x: float) -> Pose:
+    return Pose(t=0.0, tick=0, position=(x, 0.0, 1.0), velocity=(0, 0, 0), yaw=0.0)
+
+
+def test_each_agent_marks_its_control_law_between_the_tick_and_its_answer(
+    router: str, tracing: None
+) -> None:
+    """--trace splits an agent's control period at these marks: the control law runs between
+    ``control in`` and ``control out``, and the answer is put after it."""
+    sc = load_scenario("case1")
+    goal = np.array([sc.goal.x, sc.goal.y])
+    keys = Keys(fleet=f"tracemarks{os.getpid()}")
+    with Bus(BusConfig(connect=(router,)), keys, "agents") as bus:
+        drone = DroneNode(bus, keys, DroneNodeConfig())
+        drone.agent = DroneAgent(drone.cfg.agent, sc.arena_geom, sc.tall(), goal, np.zeros(2))
+        drone.drone_pose._put(_pose(0.0))
+        drone.robot_pose._put(_pose(0.0))
+        drone.step(0.0, 0, stale=False)
+        assert _marks(("control in", "control out", "put setpoint")) == [
+            "control in",
+            "control out",
+            "put setpoint",
+        ]
+        trace._EVENTS.clear()
+        robot = RobotNode(bus, keys, RobotNodeConfig())
+        robot.agent = RobotAgent(
+            robot.cfg.agent, robot.policy.active, goal, sc.arena_geom, sc.tall()
+        )
+        robot.pose._put(_pose(0.0))
+        robot.drone_pose._put(_pose(0.5))
+        robot.step(0.0, 0, scan_due=False, world_stale=False)
+        assert _marks(("control in", "control out", "put cmd")) == [
+            "control in",
+            "control out",
+            "put cmd",
+        ]

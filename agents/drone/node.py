@@ -26,6 +26,7 @@ import numpy as np
 
 from agents.drone.agent import DroneAgent, DroneAgentConfig
 from agents.drone.apf import PlanStep
+from shared import trace
 from shared.bus import Bus
 from shared.geometry import Arena, Obstacle2D
 from shared.keys import Keys
@@ -42,6 +43,8 @@ from shared.messages import (
 from shared.runtime import Timing, is_stale
 
 logger = logging.getLogger(__name__)
+# the control law's start and end are marked for shared.trace (bench/bus_latency.py --trace)
+_TRACE = trace.enabled()
 
 
 @dataclass(frozen=True)
@@ -170,6 +173,8 @@ class DroneNode:
             and self.alive.is_alive("robot", self.keys.robot_id)
             and not self._is_stale(robot.t, t, self.robot_pose.age())
         )
+        if _TRACE:
+            trace.mark("control in")
         if self.estop:
             plan, reason = self._hold(pose, "emergency stop")
         elif self.aborted:
@@ -185,6 +190,8 @@ class DroneNode:
             assert robot is not None
             plan = self.agent.tick(t, np.array(pose.position), np.array(robot.position[:2]))
             reason = ""
+        if _TRACE:
+            trace.mark("control out")
         holding = bool(reason)
         # the setpoint first: the world's lockstep barrier waits on it, not on the plan
         self.bus.publish(

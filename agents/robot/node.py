@@ -27,6 +27,7 @@ from agents.drone.agent import preview_path
 from agents.drone.node import tall_from_map
 from agents.robot.agent import RobotAgent, RobotAgentConfig, RobotCommand, Scan
 from agents.robot.params_policy import ParamsPolicy
+from shared import trace
 from shared.bus import Bus
 from shared.keys import Keys
 from shared.messages import (
@@ -47,6 +48,8 @@ from shared.params import ActiveParams, ImpedanceParams
 from shared.runtime import Timing, is_stale
 
 logger = logging.getLogger(__name__)
+# the control law's start and end are marked for shared.trace (bench/bus_latency.py --trace)
+_TRACE = trace.enabled()
 
 
 @dataclass(frozen=True)
@@ -248,6 +251,8 @@ class RobotNode:
         plan_stale = plan is None or self._is_stale(
             plan.t, t, None if tick is not None else self.plans_age()
         )
+        if _TRACE:
+            trace.mark("control in")
         if self.estop:
             cmd, mode = self.agent.brake(t, pos, stop_now=True), "estop"
         elif world_stale or drone is None:
@@ -281,6 +286,8 @@ class RobotNode:
                 self.previews.route(plan) if scan is not None else None,
             )
             mode = "track"
+        if _TRACE:
+            trace.mark("control out")
         if mode != self._braking_reason:
             if mode != "track":
                 logger.warning("robot: %s", mode)
