@@ -8,6 +8,12 @@ with the tick; then a ``RobotCommand`` message built 10,000 times from numpy sca
 plain floats (``shared.messages.vec2``), the two ways its fields can arrive, in five
 alternating rounds (the fastest round of each is printed). This is the
 computation the bus round trip (``bench/bus_latency.py``) carries beyond the transport.
+
+Last, how numpy's ``np.dot`` of two 2-vectors rounds, on random pairs: against the plain
+expression ``a0*b0 + a1*b1`` and against one fused multiply-add, ``fma(a1, b1, a0*b0)``
+(computed exactly with fractions). The agents' control laws take such dots in their inner
+loops (the APF planner's repulsion and barriers), so a port of them to plain floats keeps
+their bits, and the replicated runs', only if it rounds the way ``np.dot`` does.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ import platform
 import statistics
 import sys
 import time
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -101,6 +108,25 @@ def main() -> None:
         f"RobotCommand built from numpy scalars {from_numpy * 1e6:.1f} us, "
         f"from plain floats {from_floats * 1e6:.1f} us ({from_numpy / from_floats:.1f}x)"
     )
+    plain, fused, n = dot_rounding()
+    print(
+        f"np.dot of two 2-vectors equals a0*b0 + a1*b1 in {plain} of {n} random pairs, "
+        f"and fma(a1, b1, a0*b0) in {fused} of {n}"
+    )
+
+
+def dot_rounding(n: int = 20000, seed: int = 0) -> tuple[int, int, int]:
+    """Of ``n`` random pairs of 2-vectors, how many ``np.dot`` gives the same bits as the
+    plain expression, and as one fused multiply-add (exact in fractions, rounded once)."""
+    rng = np.random.default_rng(seed)
+    a, b = rng.standard_normal((n, 2)), rng.standard_normal((n, 2))
+    plain = fused = 0
+    for u, v in zip(a, b, strict=True):
+        d = float(np.dot(u, v))
+        a0, a1, b0, b1 = float(u[0]), float(u[1]), float(v[0]), float(v[1])
+        plain += d == a0 * b0 + a1 * b1
+        fused += d == float(Fraction(a1) * Fraction(b1) + Fraction(a0 * b0))
+    return plain, fused, n
 
 
 if __name__ == "__main__":
