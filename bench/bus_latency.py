@@ -38,6 +38,7 @@ and no control at all.
 from __future__ import annotations
 
 import argparse
+import atexit
 import contextlib
 import math
 import os
@@ -105,6 +106,18 @@ ECHO_AGENT = textwrap.dedent("""
                     t=clk.t, tick=clk.tick, v=0.0, omega=0.0, wheel_left=0.0, wheel_right=0.0,
                     x_ref=(0.0, 0.0), delta=(0.0, 0.0), dx=(0.0, 0.0)))
 """)
+
+
+# set (to the folder) when --trace made its trace folder itself, and so removes it at exit
+TRACE_OWNED_ENV = "SWARMVLM_BENCH_TRACE_OWNED"
+
+
+def remove_trace_dir(path: Path) -> None:
+    """Remove --trace's own folder, with this process's marks unwritten."""
+    from shared import trace
+
+    trace.discard()
+    shutil.rmtree(path, ignore_errors=True)
 
 
 # the variable every process of the stack reads its Zenoh config file from
@@ -532,11 +545,19 @@ def main() -> None:
         from shared import trace
 
         if not trace.enabled():
-            # the bus reads the variable at import: start again with it set
+            # the bus reads the variable at import: start again with it set, in a folder of
+            # this run's own
             tmp = tempfile.mkdtemp(prefix="swarmvlm-trace-")
-            os.environ[trace.ENV] = tmp
+            os.environ[trace.ENV] = os.environ[TRACE_OWNED_ENV] = tmp
             os.execv(sys.executable, [sys.executable, *sys.argv])
         trace_dir = Path(os.environ[trace.ENV])
+        if os.environ.pop(TRACE_OWNED_ENV, None) == str(trace_dir):
+            # the run's own folder goes at exit, however the run ends. atexit runs this before
+            # shared.trace writes this process's marks (registered earlier, at its import),
+            # which it stops: else they would make the folder again
+            atexit.register(remove_trace_dir, trace_dir)
+        else:
+            print(f"--trace: the trace files stay in {trace_dir}", flush=True)
     spec = StackSpec()
     bare: list[float] = []
     paced: list[float] = []
@@ -650,7 +671,6 @@ def main() -> None:
         print("|---|---|---|")
         for label, p50, p90 in spreads(ticks):
             print(f"| {label} | {p50:.0f} | {p90:.0f} |")
-        shutil.rmtree(trace_dir, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -46,6 +46,14 @@ def events() -> list[tuple[int, str]]:
     return list(_EVENTS)
 
 
+def discard() -> None:
+    """Stop marking and forget this process's marks, so that nothing is written at exit: for a
+    process that reads its own marks and removes the folder itself (``bench/bus_latency.py``)."""
+    global _DIR
+    _DIR = None
+    _EVENTS.clear()
+
+
 def read_dir(path: str | Path) -> dict[str, list[tuple[int, str]]]:
     """Every trace file in ``path``, by process name (the part of the file name before the pid)."""
     out: dict[str, list[tuple[int, str]]] = {}

@@ -117,3 +117,15 @@ def test_each_agent_marks_its_control_law_between_the_tick_and_its_answer(
             "control out",
             "put cmd",
         ]
+
+
+def test_discarded_marks_are_never_written(tracing: None, tmp_path: Path) -> None:
+    """A process that read its own marks can drop them, so that exit writes no file."""
+    trace.mark("put pose")
+    assert trace.enabled() and trace.events()
+    trace.discard()
+    trace.mark("put pose")
+    assert not trace.enabled()
+    assert trace.events() == []
+    trace._write()
+    assert list(tmp_path.iterdir()) == []
