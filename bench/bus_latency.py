@@ -338,18 +338,27 @@ def agents_round_trip(
     return run
 
 
+def agent_hops(agent: str, law: str, key: str, answer: str) -> list[tuple[str, str, str]]:
+    """``agent``'s hops from the world's sending the tick to its own answer (on ``key``) sent:
+    (label, from event, to event)."""
+    a = f"{agent}: "
+    return [
+        (f"{a}tick in transit, world -> router -> {agent}", "world: sent tick", a + "rx tick"),
+        (f"{agent} decodes and stores the tick", a + "rx tick", a + "stored tick"),
+        (f"{a}from the stored tick to its control law", a + "stored tick", a + "control in"),
+        (f"{agent}'s control law ({law})", a + "control in", a + "control out"),
+        (f"{a}from its control law to its put", a + "control out", a + f"put {key}"),
+        (f"{agent} encodes and puts the {answer}", a + f"put {key}", a + f"sent {key}"),
+    ]
+
+
 # each agent's path through a tick, from the trace: (label, from event, to event); events are
 # "process: mark", the first of each in the tick's window. The world takes the drone's setpoint
 # before the robot's command (WorldNode._await), so the command's last hop includes any wait
 # behind the setpoint; the setpoint's is its transit alone.
 HOPS = [
     ("world encodes and puts the tick", "world: put tick", "world: sent tick"),
-    ("robot: tick in transit, world -> router -> robot", "world: sent tick", "robot: rx tick"),
-    ("robot decodes and stores the tick", "robot: rx tick", "robot: stored tick"),
-    ("robot: from the stored tick to its control law", "robot: stored tick", "robot: control in"),
-    ("robot's control law (RobotAgent.tick)", "robot: control in", "robot: control out"),
-    ("robot: from its control law to its put", "robot: control out", "robot: put cmd"),
-    ("robot encodes and puts the command", "robot: put cmd", "robot: sent cmd"),
+    *agent_hops("robot", "RobotAgent.tick", "cmd", "command"),
     (
         "command to the world's loop (transit, and any wait behind the setpoint)",
         "robot: sent cmd",
@@ -357,12 +366,7 @@ HOPS = [
     ),
     ("world decodes and stores the command", "world: rx cmd", "world: stored cmd"),
     ("world's barrier sees it", "world: stored cmd", "world: answers in"),
-    ("drone: tick in transit, world -> router -> drone", "world: sent tick", "drone: rx tick"),
-    ("drone decodes and stores the tick", "drone: rx tick", "drone: stored tick"),
-    ("drone: from the stored tick to its control law", "drone: stored tick", "drone: control in"),
-    ("drone's control law (DroneAgent.tick)", "drone: control in", "drone: control out"),
-    ("drone: from its control law to its put", "drone: control out", "drone: put setpoint"),
-    ("drone encodes and puts the setpoint", "drone: put setpoint", "drone: sent setpoint"),
+    *agent_hops("drone", "DroneAgent.tick", "setpoint", "setpoint"),
     ("setpoint in transit, drone -> router -> world", "drone: sent setpoint", "world: rx setpoint"),
     ("world decodes and stores the setpoint", "world: rx setpoint", "world: stored setpoint"),
 ]

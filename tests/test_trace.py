@@ -13,8 +13,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import agents.drone.node
-import agents.robot.node
 import shared.bus
 from agents.drone.agent import DroneAgent
 from agents.drone.node import DroneNode, DroneNodeConfig
@@ -70,11 +68,10 @@ def test_a_traced_process_writes_its_bus_events(router: str, tmp_path: Path) -> 
 @pytest.fixture
 def tracing(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     """Tracing on in this process for one test, as SWARMVLM_TRACE_DIR at start-up turns it on
-    (the modules read it at import); nothing is written at exit once the test has ended."""
+    (the bus reads it at import); nothing is written at exit once the test has ended."""
     monkeypatch.setattr(trace, "_DIR", str(tmp_path))
     monkeypatch.setattr(trace, "_EVENTS", [])
-    for module in (shared.bus, agents.drone.node, agents.robot.node):
-        monkeypatch.setattr(module, "_TRACE", True)
+    monkeypatch.setattr(shared.bus, "_TRACE", True)
 
 
 def _marks(names: tuple[str, ...]) -> list[str]:

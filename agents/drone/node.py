@@ -43,8 +43,6 @@ from shared.messages import (
 from shared.runtime import Timing, is_stale
 
 logger = logging.getLogger(__name__)
-# the control law's start and end are marked for shared.trace (bench/bus_latency.py --trace)
-_TRACE = trace.enabled()
 
 
 @dataclass(frozen=True)
@@ -173,8 +171,7 @@ class DroneNode:
             and self.alive.is_alive("robot", self.keys.robot_id)
             and not self._is_stale(robot.t, t, self.robot_pose.age())
         )
-        if _TRACE:
-            trace.mark("control in")
+        trace.mark("control in")  # for bench/bus_latency.py --trace; a no-op unless tracing
         if self.estop:
             plan, reason = self._hold(pose, "emergency stop")
         elif self.aborted:
@@ -190,8 +187,7 @@ class DroneNode:
             assert robot is not None
             plan = self.agent.tick(t, np.array(pose.position), np.array(robot.position[:2]))
             reason = ""
-        if _TRACE:
-            trace.mark("control out")
+        trace.mark("control out")
         holding = bool(reason)
         # the setpoint first: the world's lockstep barrier waits on it, not on the plan
         self.bus.publish(

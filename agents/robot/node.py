@@ -48,8 +48,6 @@ from shared.params import ActiveParams, ImpedanceParams
 from shared.runtime import Timing, is_stale
 
 logger = logging.getLogger(__name__)
-# the control law's start and end are marked for shared.trace (bench/bus_latency.py --trace)
-_TRACE = trace.enabled()
 
 
 @dataclass(frozen=True)
@@ -251,8 +249,7 @@ class RobotNode:
         plan_stale = plan is None or self._is_stale(
             plan.t, t, None if tick is not None else self.plans_age()
         )
-        if _TRACE:
-            trace.mark("control in")
+        trace.mark("control in")  # for bench/bus_latency.py --trace; a no-op unless tracing
         if self.estop:
             cmd, mode = self.agent.brake(t, pos, stop_now=True), "estop"
         elif world_stale or drone is None:
@@ -286,8 +283,7 @@ class RobotNode:
                 self.previews.route(plan) if scan is not None else None,
             )
             mode = "track"
-        if _TRACE:
-            trace.mark("control out")
+        trace.mark("control out")
         if mode != self._braking_reason:
             if mode != "track":
                 logger.warning("robot: %s", mode)
