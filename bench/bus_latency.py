@@ -1,7 +1,8 @@
 """Bus overhead: the pose-to-command round trip through the agents, against a bare
 zenoh-python ping-pong through the same router, side by side in one run.
 
-    .venv/bin/python bench/bus_latency.py [--pings 1000] [--rounds 3] [--pin] [--trace]
+    .venv/bin/python bench/bus_latency.py [--pings 1000] [--rounds 3] [--rt-priority N] [--pin]
+        [--trace]
 
 The round trip is what the world waits for each lockstep tick: from the moment the
 tick's message starts to go out (both poses, the lidar scan on scan ticks, the clock, in one
@@ -24,6 +25,11 @@ Each round runs the three in turn (back-to-back, agents, paced), and the rounds 
 ``--pm-qos`` holds a CPU wake-up latency request of 0 µs (``/dev/cpu_dma_latency``, root
 only) for the whole run, bare ping-pongs and agents alike: idle cores then poll instead of
 halting, which shows how much of each round trip is the machine waking its cores.
+``--rt-priority N`` runs the agents' runs as ``swarmvlm up --rt-priority N`` would: both
+agents, the world (this thread) and the router under ``SCHED_FIFO`` at ``N``. The router goes
+back to the ordinary scheduler for the bare ping-pongs, which are faster so (the stricter
+baseline); each round also runs one more back-to-back ping-pong with the router and both its
+ends at ``N``, printed beside it.
 ``--trace`` records the bus's events in every process (``shared.trace``) and prints where
 the round trip's time goes, hop by hop along each agent's path, for ticks with and without a
 scan, and how often each agent was the last to answer. ``--floor`` adds to each round a run
@@ -78,12 +84,14 @@ PONG = textwrap.dedent("""
 """)
 
 
-# an agent's stand-in for --floor (argv: endpoint, role): the project's bus and messages, no
-# control at all. The robot answers each tick with a zero command; the drone with a setpoint at
-# its own pose, and no plan.
+# an agent's stand-in for --floor (argv: endpoint, role, rt priority): the project's bus and
+# messages, no control at all. The robot answers each tick with a zero command; the drone with a
+# setpoint at its own pose, and no plan.
 ECHO_AGENT = textwrap.dedent("""
     import signal, sys, threading
     sys.path.insert(0, %r)
+    from shared.runtime import set_rt_priority
+    set_rt_priority(int(sys.argv[3]))  # the real agents' --rt-priority, before the bus opens
     from shared.bus import Bus, bus_config
     from shared.keys import Keys
     from shared.messages import DroneSetpoint, RobotCommand
@@ -176,6 +184,33 @@ def pin_process(pid: int, cpus: set[int]) -> int:
     for tid in tids:
         os.sched_setaffinity(int(tid), cpus)
     return len(tids)
+
+
+def schedule_process(pid: int, priority: int) -> None:
+    """Every thread of process ``pid`` under ``SCHED_FIFO`` at ``priority``, or back under
+    the ordinary scheduler with 0 (threads it starts later inherit it from theirs)."""
+    policy = os.SCHED_FIFO if priority else os.SCHED_OTHER
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with contextlib.suppress(ProcessLookupError):  # a thread that has ended since
+            os.sched_setscheduler(int(tid), policy, os.sched_param(priority))
+
+
+@contextlib.contextmanager
+def rt_phase(router_pid: int, priority: int) -> Iterator[None]:
+    """The router and this thread (the world's) under ``SCHED_FIFO`` at ``priority`` for the
+    body, then back under the ordinary scheduler; nothing with 0."""
+    if not priority:
+        yield
+        return
+    from shared.runtime import set_rt_priority
+
+    schedule_process(router_pid, priority)
+    set_rt_priority(priority)
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        schedule_process(router_pid, 0)
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -277,13 +312,19 @@ class AgentsRun:
 
 
 def agents_round_trip(
-    endpoint: str, pin: bool = False, echo_robot: bool = False, echo_drone: bool = False
+    endpoint: str,
+    pin: bool = False,
+    echo_robot: bool = False,
+    echo_drone: bool = False,
+    rt_priority: int = 0,
 ) -> AgentsRun:
     """One case4 run through both agent processes, the world in this process. ``pin``: the
     robot agent on ``ROUTER_CPU`` (with the router, which ``main`` pins), the drone agent and
     this thread (the world) on ``WORLD_CPU``.
     ``echo_robot``, ``echo_drone``: that agent replaced by :data:`ECHO_AGENT` (with the robot's
-    stand-in the robot stands still, and the run goes on to the scenario's time limit)."""
+    stand-in the robot stands still, and the run goes on to the scenario's time limit).
+    ``rt_priority``: the agents started with ``--rt-priority`` (the caller puts the router
+    and this thread under it, :func:`rt_phase`)."""
     from shared import trace
     from shared.bus import Bus, bus_config
     from shared.keys import Keys
@@ -291,17 +332,18 @@ def agents_round_trip(
     from sim.scenario import load_scenario
     from sim.world_node import WorldNode, WorldNodeConfig
 
-    spec = StackSpec(scenario="case4", params="IV", endpoint=endpoint)
+    spec = StackSpec(scenario="case4", params="IV", endpoint=endpoint, rt_priority=rt_priority)
     run = AgentsRun()
     with Stack(spec) as stack:
         root = str(Path(__file__).resolve().parents[1])
+        echo_argv = [sys.executable, "-c", ECHO_AGENT % root, endpoint]
         drone = stack.start(
             "drone",
-            [sys.executable, "-c", ECHO_AGENT % root, endpoint, "drone"] if echo_drone else None,
+            echo_argv + ["drone", str(rt_priority)] if echo_drone else None,
         )
         robot = stack.start(
             "robot",
-            [sys.executable, "-c", ECHO_AGENT % root, endpoint, "robot"] if echo_robot else None,
+            echo_argv + ["robot", str(rt_priority)] if echo_robot else None,
         )
         # the world's thread: this one, given back its CPUs after the run
         cpus = os.sched_getaffinity(0)
@@ -522,11 +564,29 @@ def main() -> None:
         help="Hold a 0 us CPU wake-up latency request (root) for the whole run.",
     )
     ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help=(
+            "Run the agents, the world and the router under SCHED_FIFO at N for the agents' "
+            "runs (as swarmvlm up --rt-priority N does); the bare ping-pongs run as they are, "
+            "and once more each round with every process at N (root or CAP_SYS_NICE)."
+        ),
+    )
+    ap.add_argument(
         "--trace",
         action="store_true",
         help="Trace the bus in every process and print the round trip hop by hop.",
     )
     args = ap.parse_args()
+    if args.rt_priority:
+        from shared.runtime import check_rt_priority
+
+        try:
+            check_rt_priority(args.rt_priority)
+        except (ValueError, PermissionError) as exc:
+            ap.error(str(exc))
     if args.compare_express:
         compare_bare(
             args.pings,
@@ -570,6 +630,7 @@ def main() -> None:
     floor: list[float] = []
     floor_scans: list[bool] = []
     bare_floor: list[float] = []
+    bare_rt: list[float] = []  # --rt-priority: every process of the ping-pong at it
     rows: list[tuple[float, float, float, float]] = []
     run = AgentsRun()
     run_files = contextlib.ExitStack()  # what the run writes for itself, removed after it
@@ -591,12 +652,22 @@ def main() -> None:
             )
         # alternate the three, so that a slow spell of the machine falls on all alike
         for _ in range(args.rounds):
+            rt = args.rt_priority
             b = bare_ping_pong(spec.endpoint, args.pings)
+            if rt:
+                with rt_phase(router.pid, rt):
+                    bare_rt += bare_ping_pong(spec.endpoint, args.pings)
             if args.floor:
-                echo = agents_round_trip(spec.endpoint, args.pin, echo_robot=True)
+                with rt_phase(router.pid, rt):
+                    echo = agents_round_trip(
+                        spec.endpoint, args.pin, echo_robot=True, rt_priority=rt
+                    )
                 floor += echo.trips
                 floor_scans += echo.scans
-                both = agents_round_trip(spec.endpoint, args.pin, echo_robot=True, echo_drone=True)
+                with rt_phase(router.pid, rt):
+                    both = agents_round_trip(
+                        spec.endpoint, args.pin, echo_robot=True, echo_drone=True, rt_priority=rt
+                    )
                 bare_floor += both.trips
                 print(
                     f"robot computing nothing: p50 {pct(echo.trips, 0.5) * 1e6:.0f} us "
@@ -605,7 +676,8 @@ def main() -> None:
                     f"({pct(both.trips, 0.5) / pct(b, 0.5):.2f}x)",
                     flush=True,
                 )
-            run = agents_round_trip(spec.endpoint, args.pin)
+            with rt_phase(router.pid, rt):
+                run = agents_round_trip(spec.endpoint, args.pin, rt_priority=rt)
             gap = statistics.median(run.gaps)
             p = bare_ping_pong(spec.endpoint, args.pings, gap_s=gap)
             rows.append((pct(b, 0.5), pct(run.trips, 0.5), pct(p, 0.5), gap))
@@ -629,6 +701,10 @@ def main() -> None:
     table = [
         ("bare zenoh ping-pong (200 B), back to back", bare),
         ("bare zenoh ping-pong (200 B), paced like the world's ticks", paced),
+    ]
+    if bare_rt:
+        table += [(f"bare ping-pong, back to back, all at SCHED_FIFO {args.rt_priority}", bare_rt)]
+    table += [
         ("pose -> command through both agents", trips),
         ("... ticks without a scan", no_scan),
         ("... ticks with a scan", with_scan),
@@ -651,6 +727,12 @@ def main() -> None:
         f"{pct(trips, 0.5) / pct(paced, 0.5):.2f}x the paced one; last run success "
         f"{run.summary.get('success')}, mean trip {statistics.mean(trips) * 1e6:.0f} us"
     )
+    if bare_rt:
+        print(
+            f"--rt-priority {args.rt_priority}: the agents, the world and the router under "
+            f"SCHED_FIFO for the agents' runs; {pct(trips, 0.5) / pct(bare_rt, 0.5):.2f}x the "
+            "back-to-back ping-pong with its router and both ends at the same priority"
+        )
     if floor:
         print(
             f"the robot computing nothing: {pct(floor, 0.5) / pct(bare, 0.5):.2f}x the "

@@ -19,6 +19,7 @@ from typing import Annotated, Any
 
 import typer
 
+from shared.runtime import RT_PRIORITY_ENV
 from shared.runtime import fail as _fail
 
 app = typer.Typer(
@@ -286,6 +287,17 @@ TimingOpt = Annotated[
 ]
 
 
+RtPriorityOpt = Annotated[
+    int,
+    typer.Option(
+        "--rt-priority",
+        envvar=RT_PRIORITY_ENV,
+        help="Run under SCHED_FIFO at this priority, 1-99 (0: the ordinary scheduler). "
+        "Needs root, CAP_SYS_NICE or an rtprio limit.",
+    ),
+]
+
+
 def _bus(
     mode: str | None,
     connect: list[str] | None,
@@ -302,13 +314,24 @@ def _bus(
         _fail(str(exc))
 
 
-def _process(role: str) -> Any:
-    """Per-process set-up: the role in every log line, clean SIGINT/SIGTERM."""
+def _process(role: str, rt_priority: int = 0) -> Any:
+    """Per-process set-up: the role in every log line, clean SIGINT/SIGTERM, and the
+    real-time priority asked for (before any bus session starts its threads)."""
     import threading
 
-    from shared.runtime import die_with_parent, install_signal_handlers, setup_logging
+    from shared.runtime import (
+        die_with_parent,
+        install_signal_handlers,
+        set_rt_priority,
+        setup_logging,
+    )
 
     setup_logging(role)
+    try:
+        if set_rt_priority(rt_priority):
+            logger.info("%s: SCHED_FIFO at priority %d", role, rt_priority)
+    except (ValueError, PermissionError) as exc:
+        _fail(str(exc))
     die_with_parent()
     stop = threading.Event()
     install_signal_handlers(stop)
@@ -346,11 +369,12 @@ def _timing(timing: str) -> Any:
 def router(
     listen: ListenOpt = None,
     zenoh_config: ZenohConfigOpt = None,
+    rt_priority: RtPriorityOpt = 0,
 ) -> None:
     """Run a Zenoh router (the meeting point of every process and board)."""
     from shared.bus import BusError, bus_config, run_router
 
-    stop = _process("router")
+    stop = _process("router", rt_priority)
     try:
         # no --listen: tcp/127.0.0.1:7447, or the config file's own endpoints
         cfg = bus_config("router", None, listen, zenoh_config)
@@ -383,9 +407,10 @@ def world(
     listen: ListenOpt = None,
     zenoh_config: ZenohConfigOpt = None,
     fleet: FleetOpt = "default",
+    rt_priority: RtPriorityOpt = 0,
 ) -> None:
     """Run the PyBullet world as a process: poses, scans, clock out; commands in."""
-    stop = _process("world")
+    stop = _process("world", rt_priority)
     t = _timing(timing)
     cfg, keys = _bus(mode, connect, listen, zenoh_config, fleet)
     sc = _load(scenario, seed)
@@ -418,9 +443,10 @@ def drone(
     listen: ListenOpt = None,
     zenoh_config: ZenohConfigOpt = None,
     fleet: FleetOpt = "default",
+    rt_priority: RtPriorityOpt = 0,
 ) -> None:
     """Run the drone agent: APF planner, leash, ceiling and geofence; setpoints out."""
-    stop = _process("drone")
+    stop = _process("drone", rt_priority)
     t = _timing(timing)
     cfg, keys = _bus(mode, connect, listen, zenoh_config, fleet)
     from agents.drone.node import DroneNode, DroneNodeConfig
@@ -443,6 +469,7 @@ def robot(
     listen: ListenOpt = None,
     zenoh_config: ZenohConfigOpt = None,
     fleet: FleetOpt = "default",
+    rt_priority: RtPriorityOpt = 0,
 ) -> None:
     """Run the robot agent: impedance link, obstacle links, safety layer, PID."""
     from shared.params import resolve_params
@@ -453,7 +480,7 @@ def robot(
                 resolve_params(value)
             except ValueError as exc:
                 _fail(f"{name}: {exc}")
-    stop = _process("robot")
+    stop = _process("robot", rt_priority)
     t = _timing(timing)
     cfg, keys = _bus(mode, connect, listen, zenoh_config, fleet)
     from agents.robot.node import RobotNode, RobotNodeConfig
@@ -644,15 +671,29 @@ def up(
     live: LiveOpt = False,
     live_port: LivePortOpt = 8765,
     fleet: FleetOpt = "default",
+    rt_priority: Annotated[
+        int,
+        typer.Option(
+            "--rt-priority",
+            envvar=RT_PRIORITY_ENV,
+            help="Run the router, the world and both agents under SCHED_FIFO at this "
+            "priority, 1-99 (0: the ordinary scheduler). Needs root, CAP_SYS_NICE or an "
+            "rtprio limit.",
+        ),
+    ] = 0,
 ) -> None:
     """Run the whole stack as processes on loopback (router, world, camera, perception, agents)."""
     import threading
 
-    from shared.runtime import install_signal_handlers, setup_logging
+    from shared.runtime import check_rt_priority, install_signal_handlers, setup_logging
     from sim.launcher import StackSpec, run_stack
 
     setup_logging("up")
     _timing(timing)
+    try:
+        check_rt_priority(rt_priority)  # refuse before starting anything
+    except (ValueError, PermissionError) as exc:
+        _fail(str(exc))
     _load(scenario, seed)  # refuse a bad scenario before starting anything
     if params is not None:
         from shared.params import resolve_params
@@ -677,6 +718,7 @@ def up(
         perception=perception == "on",
         fleet=fleet,
         live_port=live_port if live else None,
+        rt_priority=rt_priority,
     )
     summary = run_stack(spec, stop)
     if summary is None:

@@ -1,9 +1,10 @@
 """What every SwarmVLM process shares at run time: its name in the logs, clean
-shutdown on SIGINT/SIGTERM, and the timing mode.
+shutdown on SIGINT/SIGTERM, the timing mode, and an optional real-time priority.
 
     stop = threading.Event()
     install_signal_handlers(stop)      # SIGINT, SIGTERM -> stop.set()
     setup_logging("robot")             # "... [robot] INFO agents.robot.node: ..."
+    set_rt_priority(10)                # SCHED_FIFO 10, before the bus opens its threads
 """
 
 from __future__ import annotations
@@ -70,6 +71,56 @@ def is_stale(
     if timing == "lockstep":
         return now_t - msg_t > limit_s
     return age_s is None or age_s > limit_s
+
+
+# --rt-priority of the router, the world and the agents, from the environment
+RT_PRIORITY_ENV = "SWARMVLM_RT_PRIORITY"
+
+
+def set_rt_priority(priority: int) -> bool:
+    """Run the calling thread, and every thread it starts afterwards (Zenoh's among them,
+    so call this before the bus opens), under ``SCHED_FIFO`` at ``priority`` (1-99; 0
+    leaves the scheduling as it is). A woken thread then takes a core from any ordinary
+    process at once instead of waiting for the scheduler's turn, which is what shortens the
+    lockstep round trip on a machine with fewer cores than busy processes (docs/BENCHMARKS.md,
+    "Bus overhead"). Returns whether a priority was set.
+
+    Raises ``ValueError`` for a priority out of range, ``PermissionError`` when the kernel
+    refuses (it takes root, ``CAP_SYS_NICE`` or an ``rtprio`` limit of at least
+    ``priority``), each with a message that says what to do."""
+    if priority == 0:
+        return False
+    top = os.sched_get_priority_max(os.SCHED_FIFO)
+    if not 1 <= priority <= top:
+        raise ValueError(f"--rt-priority must be 0 (off) or 1-{top}, got {priority}")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        raise PermissionError(
+            f"--rt-priority {priority}: the kernel refused SCHED_FIFO; it takes root, "
+            f"CAP_SYS_NICE (docker: cap_add SYS_NICE) or an rtprio limit of at least {priority} "
+            "(ulimit -r, /etc/security/limits.conf); or run with --rt-priority 0"
+        ) from None
+    return True
+
+
+def check_rt_priority(priority: int) -> None:
+    """Raise what :func:`set_rt_priority` would, without changing this process: the
+    priority is tried on a thread of its own, which then ends (a launcher's check before it
+    starts processes that will ask for it)."""
+    errors: list[Exception] = []
+
+    def attempt() -> None:
+        try:
+            set_rt_priority(priority)
+        except (ValueError, PermissionError) as exc:
+            errors.append(exc)
+
+    probe = threading.Thread(target=attempt, name="rt-priority-check")
+    probe.start()
+    probe.join()
+    if errors:
+        raise errors[0]
 
 
 # set by a launcher for the processes it starts

@@ -36,6 +36,10 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+# the processes on the lockstep round trip, which --rt-priority runs under SCHED_FIFO
+RT_ROLES = ("router", "world", "drone", "robot")
+
+
 @dataclass
 class StackSpec:
     scenario: str = "case4"
@@ -57,6 +61,9 @@ class StackSpec:
     log_dir: Path | None = None
     # how long the whole run may take [s, wall]
     timeout_s: float = 600.0
+    # SCHED_FIFO priority of the router, the world and the agents (0: the ordinary
+    # scheduler); the camera and perception, which render and infer, never get it
+    rt_priority: int = 0
 
 
 class Stack:
@@ -117,6 +124,12 @@ class Stack:
         return proc
 
     def argv(self, role: str) -> list[str]:
+        argv = self._argv(role)
+        if self.spec.rt_priority and role in RT_ROLES:
+            argv += ["--rt-priority", str(self.spec.rt_priority)]
+        return argv
+
+    def _argv(self, role: str) -> list[str]:
         spec = self.spec
         if role == "router":
             return self._cmd("router", "--listen", spec.endpoint)
