@@ -576,6 +576,7 @@ def camera(
     listen: ListenOpt = None,
     zenoh_config: ZenohConfigOpt = None,
     fleet: FleetOpt = "default",
+    rt_priority: RtPriorityOpt = 0,
 ) -> None:
     """Render top-down camera frames from a mirror of the world kept from the bus."""
     if lighting not in ("good", "poor"):
@@ -584,7 +585,7 @@ def camera(
         _fail("--rate-hz: must be positive")
     if encoding not in ("jpeg", "png"):
         _fail(f"--encoding: expected jpeg or png, got {encoding!r}")
-    stop = _process("camera")
+    stop = _process("camera", rt_priority)
     t = _timing(timing)
     cfg, keys = _bus(mode, connect, listen, zenoh_config, fleet)
     from sim.camera_node import CameraNode, CameraNodeConfig
@@ -677,8 +678,8 @@ def up(
             "--rt-priority",
             envvar=RT_PRIORITY_ENV,
             help="Run the router, the world and both agents under SCHED_FIFO at this "
-            "priority, 1-99 (0: the ordinary scheduler). Needs root, CAP_SYS_NICE or an "
-            "rtprio limit.",
+            "priority, 1-99, and the camera one below it (0: the ordinary scheduler). Needs "
+            "root, CAP_SYS_NICE or an rtprio limit.",
         ),
     ] = 0,
 ) -> None:

@@ -21,11 +21,16 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from shared.runtime import PARENT_ENV
+from shared.runtime import PARENT_ENV, RT_PRIORITY_ENV
+
+if TYPE_CHECKING:
+    from shared.bus import Latest
+    from shared.messages import RunOutcome
 
 logger = logging.getLogger(__name__)
 
@@ -62,7 +67,7 @@ class StackSpec:
     # how long the whole run may take [s, wall]
     timeout_s: float = 600.0
     # SCHED_FIFO priority of the router, the world and the agents (0: the ordinary
-    # scheduler); the camera and perception, which render and infer, never get it
+    # scheduler); the camera gets one below it, perception and its bridge never any
     rt_priority: int = 0
 
 
@@ -108,7 +113,8 @@ class Stack:
         if argv is None:
             argv = self.argv(role)
         env = {
-            **os.environ,
+            # the spec's rt_priority, given as a flag where it applies, is the only one
+            **{k: v for k, v in os.environ.items() if k != RT_PRIORITY_ENV},
             # the service keeps its case database in this run's own folder
             "SWARMVLM_PERCEPTION_CASES_PATH": str(Path(self._state_dir.name) / "cases.json"),
             **spec.extra_env,
@@ -125,8 +131,15 @@ class Stack:
 
     def argv(self, role: str) -> list[str]:
         argv = self._argv(role)
-        if self.spec.rt_priority and role in RT_ROLES:
-            argv += ["--rt-priority", str(self.spec.rt_priority)]
+        priority = self.spec.rt_priority
+        if role == "camera":
+            # below the loop: a render never holds a core against the world, the router or an
+            # agent, and ordinary processes never hold one against a render the world waits for
+            priority = max(priority - 1, 0)
+        elif role not in RT_ROLES:
+            priority = 0
+        if priority:
+            argv += ["--rt-priority", str(priority)]
         return argv
 
     def _argv(self, role: str) -> list[str]:
@@ -238,15 +251,39 @@ def run_stack(spec: StackSpec, stop: threading.Event | None = None) -> dict[str,
         with Bus(bus_config("client", [spec.endpoint], None, None), keys, "up") as bus:
             outcome = bus.latest(keys.outcome, RunOutcome)
             deadline = time.monotonic() + spec.timeout_s
-            while not stop.is_set() and time.monotonic() < deadline:
-                msg = outcome.wait(timeout=0.2)
-                if msg is not None:
-                    summary = dict(msg.summary)
-                    summary["stack_wall_time_s"] = round(time.perf_counter() - wall0, 3)
-                    return summary
-                world = stack.procs.get("world")
-                if world is not None and world.poll() is not None:
-                    logger.error("the world exited (code %s) without an outcome", world.returncode)
-                    return None
-            logger.error("no outcome (stopped or timed out)")
-            return None
+            msg = await_outcome(outcome, lambda: stack.procs.get("world"), stop, deadline)
+            if msg is None:
+                return None
+            summary = dict(msg.summary)
+            summary["stack_wall_time_s"] = round(time.perf_counter() - wall0, 3)
+            return summary
+
+
+# how long the outcome may still take to arrive once the world has exited [s]: the world puts
+# it just before it exits, and on a busy machine (real-time processes holding the cores while
+# the launcher's own threads wait their turn) the message can come after the exit is seen
+OUTCOME_GRACE_S = 3.0
+
+
+def await_outcome(
+    outcome: Latest[RunOutcome],
+    world: Callable[[], subprocess.Popen[bytes] | None],
+    stop: threading.Event,
+    deadline: float,
+    grace_s: float = OUTCOME_GRACE_S,
+) -> RunOutcome | None:
+    """The run's outcome from ``outcome``, or
+    None, with the reason logged: ``stop`` set, ``deadline`` (``time.monotonic()``) passed, or
+    the world process (``world()``) gone and no outcome within ``grace_s`` after."""
+    while not stop.is_set() and time.monotonic() < deadline:
+        msg = outcome.wait(timeout=0.2)
+        if msg is not None:
+            return msg
+        proc = world()
+        if proc is not None and proc.poll() is not None:
+            msg = outcome.wait(timeout=grace_s)
+            if msg is None:
+                logger.error("the world exited (code %s) without an outcome", proc.returncode)
+            return msg
+    logger.error("no outcome (stopped or timed out)")
+    return None

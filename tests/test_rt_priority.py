@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from shared.runtime import check_rt_priority, set_rt_priority
+from shared.runtime import RT_PRIORITY_ENV, check_rt_priority, set_rt_priority
 from sim.launcher import RT_ROLES, Stack, StackSpec, free_port
 
 
@@ -87,15 +87,18 @@ def test_the_process_and_the_threads_it_starts_after_run_under_sched_fifo() -> N
         assert out.stdout.startswith("refused:") and "CAP_SYS_NICE" in out.stdout
 
 
-def test_the_launcher_asks_it_for_the_round_trip_processes_alone() -> None:
+def test_the_launcher_asks_it_for_the_round_trip_processes_and_the_camera_below() -> None:
     with Stack(StackSpec(rt_priority=7, camera_hz=1)) as stack:
         for role in RT_ROLES:
             argv = stack.argv(role)
             assert argv[-2:] == ["--rt-priority", "7"], (role, argv)
-        for role in ("camera", "bridge", "perception"):
+        assert stack.argv("camera")[-2:] == ["--rt-priority", "6"]
+        for role in ("bridge", "perception"):
             assert "--rt-priority" not in stack.argv(role), role
-    with Stack(StackSpec()) as stack:
-        assert not any("--rt-priority" in stack.argv(role) for role in RT_ROLES)
+    with Stack(StackSpec(rt_priority=1, camera_hz=1)) as stack:
+        assert "--rt-priority" not in stack.argv("camera")  # nothing below 1
+    with Stack(StackSpec(camera_hz=1)) as stack:
+        assert not any("--rt-priority" in stack.argv(r) for r in (*RT_ROLES, "camera"))
 
 
 def test_a_router_with_a_priority_runs_every_thread_under_it(tmp_path: Path) -> None:
@@ -144,3 +147,15 @@ def test_up_refuses_a_priority_it_cannot_have_before_starting_anything() -> None
     assert out.returncode == 2
     assert "--rt-priority must be 0 (off) or 1-99, got 100" in out.stderr
     assert "started router" not in out.stderr
+
+
+def test_the_launcher_passes_no_priority_through_the_environment(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``SWARMVLM_RT_PRIORITY`` in the launcher's environment reaches no child: each gets the
+    spec's priority as a flag or none (so the camera is never put level with the loop)."""
+    monkeypatch.setenv(RT_PRIORITY_ENV, "5")
+    show = f"import os, sys; sys.stderr.write(repr(os.environ.get({RT_PRIORITY_ENV!r})))"
+    with Stack(StackSpec(log_dir=tmp_path)) as stack:
+        assert stack.start("camera", [sys.executable, "-c", show]).wait(30) == 0
+    assert (tmp_path / "camera.log").read_text() == "None"

@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,7 @@ from shared.messages import (
     RunOutcome,
     WorldTick,
 )
-from sim.launcher import Stack, StackSpec, run_stack
+from sim.launcher import Stack, StackSpec, await_outcome, run_stack
 from sim.runner import run_scenario
 from sim.scenario import load_scenario
 
@@ -427,3 +428,33 @@ def test_perception_failing_mid_run_stops_nothing() -> None:
             assert summary["missed_answers"]["perception"] == 0  # the bridge kept answering
         finally:
             w.close()
+
+
+def test_an_outcome_that_comes_after_the_world_has_exited_still_counts(router: str) -> None:
+    """The world puts its outcome just before it exits; on a busy machine the launcher can see
+    the exit first (seen with the stack under --rt-priority). It waits for the outcome a while
+    before calling the run lost, and only then."""
+    keys = Keys(f"late{os.getpid()}")
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])  # a world that has exited
+    gone.wait(30)
+    with Bus(bus_config("client", [router], None, None), keys, "up") as bus:
+        latest = bus.latest(keys.outcome, RunOutcome)
+        late = threading.Timer(
+            0.5,
+            lambda: bus.publish(keys.outcome, RunOutcome(t=9.0, summary={"success": True})),
+        )
+        late.start()
+        try:
+            msg = await_outcome(latest, lambda: gone, threading.Event(), time.monotonic() + 30)
+        finally:
+            late.join()
+        assert msg is not None and msg.summary == {"success": True}
+    # and with none coming, the run is lost once the grace is over, not before
+    other = Keys(f"none{os.getpid()}")
+    with Bus(bus_config("client", [router], None, None), other, "up") as bus:
+        t0 = time.monotonic()
+        none = await_outcome(
+            bus.latest(other.outcome, RunOutcome), lambda: gone, threading.Event(),
+            time.monotonic() + 30, grace_s=1.0,
+        )  # fmt: skip
+        assert none is None and 1.0 <= time.monotonic() - t0 < 5.0
