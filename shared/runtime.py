@@ -97,9 +97,10 @@ def set_rt_priority(priority: int) -> bool:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except PermissionError:
         raise PermissionError(
-            f"--rt-priority {priority}: the kernel refused SCHED_FIFO; it takes root, "
-            f"CAP_SYS_NICE (docker: cap_add SYS_NICE) or an rtprio limit of at least {priority} "
-            "(ulimit -r, /etc/security/limits.conf); or run with --rt-priority 0"
+            f"--rt-priority {priority}: the kernel refused SCHED_FIFO; it takes CAP_SYS_NICE "
+            "(root has it, except in a container without cap_add SYS_NICE) or an rtprio limit "
+            f"of at least {priority} (ulimit -r, /etc/security/limits.conf); or run with "
+            "--rt-priority 0"
         ) from None
     return True
 
