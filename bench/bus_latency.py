@@ -651,8 +651,8 @@ def main() -> None:
                 flush=True,
             )
         # alternate the three, so that a slow spell of the machine falls on all alike
+        rt = args.rt_priority
         for _ in range(args.rounds):
-            rt = args.rt_priority
             b = bare_ping_pong(spec.endpoint, args.pings)
             if rt:
                 with rt_phase(router.pid, rt):

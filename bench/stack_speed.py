@@ -7,7 +7,8 @@ robot agents, all separate processes over Zenoh on loopback) in lockstep, beside
 ``swarmvlm sim`` (one process, no camera) on the same scenario. The real-time factor is
 simulated time over the world loop's wall time; the stack's start-up (process launch,
 imports, connecting) is reported apart. ``--rt-priority N``: the stack as
-``swarmvlm up --rt-priority N`` runs it (router, world and agents under ``SCHED_FIFO``).
+``swarmvlm up --rt-priority N`` runs it (router, world and agents under ``SCHED_FIFO`` at
+``N``, the camera at ``N - 1``).
 """
 
 from __future__ import annotations
@@ -51,7 +52,10 @@ def main() -> None:
             )
     print(f"machine: {platform.platform()}, python {platform.python_version()}")
     if args.rt_priority:
-        print(f"the stack's router, world and agents under SCHED_FIFO {args.rt_priority}")
+        print(
+            f"the stack's router, world and agents under SCHED_FIFO {args.rt_priority}, "
+            f"the camera at {max(args.rt_priority - 1, 0)}"
+        )
     print(f"| {args.scenario}, lockstep | realtime factor (median) | min | max |")
     print("|---|---|---|---|")
     for label, xs in rows.items():

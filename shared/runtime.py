@@ -73,7 +73,7 @@ def is_stale(
     return age_s is None or age_s > limit_s
 
 
-# --rt-priority of the router, the world and the agents, from the environment
+# --rt-priority of a router, world, agent or camera process, from the environment
 RT_PRIORITY_ENV = "SWARMVLM_RT_PRIORITY"
 
 
@@ -86,8 +86,8 @@ def set_rt_priority(priority: int) -> bool:
     "Bus overhead"). Returns whether a priority was set.
 
     Raises ``ValueError`` for a priority out of range, ``PermissionError`` when the kernel
-    refuses (it takes root, ``CAP_SYS_NICE`` or an ``rtprio`` limit of at least
-    ``priority``), each with a message that says what to do."""
+    refuses (it takes ``CAP_SYS_NICE``, which root has outside a container that drops it, or
+    an ``rtprio`` limit of at least ``priority``), each with a message that says what to do."""
     if priority == 0:
         return False
     top = os.sched_get_priority_max(os.SCHED_FIFO)

@@ -272,9 +272,9 @@ def await_outcome(
     deadline: float,
     grace_s: float = OUTCOME_GRACE_S,
 ) -> RunOutcome | None:
-    """The run's outcome from ``outcome``, or
-    None, with the reason logged: ``stop`` set, ``deadline`` (``time.monotonic()``) passed, or
-    the world process (``world()``) gone and no outcome within ``grace_s`` after."""
+    """The run's outcome from ``outcome``, or None with the reason logged: ``stop`` set,
+    ``deadline`` (``time.monotonic()``) passed, or the world process (``world()``) gone and no
+    outcome within ``grace_s`` after."""
     while not stop.is_set() and time.monotonic() < deadline:
         msg = outcome.wait(timeout=0.2)
         if msg is not None:
