@@ -26,10 +26,10 @@ Each round runs the three in turn (back-to-back, agents, paced), and the rounds 
 only) for the whole run, bare ping-pongs and agents alike: idle cores then poll instead of
 halting, which shows how much of each round trip is the machine waking its cores.
 ``--rt-priority N`` runs the agents' runs as ``swarmvlm up --rt-priority N`` would: both
-agents, the world (this thread) and the router under ``SCHED_FIFO`` at ``N``. The router goes
-back to the ordinary scheduler for the bare ping-pongs, which are faster so (the stricter
-baseline); each round also runs one more back-to-back ping-pong with the router and both its
-ends at ``N``, printed beside it.
+agents, the world (this process, every thread of it) and the router under ``SCHED_FIFO`` at
+``N``. The router and this process go back to the ordinary scheduler for the bare ping-pongs,
+which are faster so (the stricter baseline); each round also runs one more back-to-back
+ping-pong with the router and both its ends at ``N``, printed beside it.
 ``--trace`` records the bus's events in every process (``shared.trace``) and prints where
 the round trip's time goes, hop by hop along each agent's path, for ticks with and without a
 scan, and how often each agent was the last to answer. ``--floor`` adds to each round a run
@@ -197,19 +197,26 @@ def schedule_process(pid: int, priority: int) -> None:
 
 @contextlib.contextmanager
 def rt_phase(router_pid: int, priority: int) -> Iterator[None]:
-    """The router and this thread (the world's) under ``SCHED_FIFO`` at ``priority`` for the
-    body, then back under the ordinary scheduler; nothing with 0."""
+    """The router and this process (the world's) under ``SCHED_FIFO`` at ``priority`` for the
+    body, then back under the ordinary scheduler; nothing with 0.
+
+    Every thread of this process, not this one alone: Zenoh's runtime threads (the ones that
+    send the tick and take the answers off the socket) are started with the first session
+    and outlive it, so those of the bare ping-pong before are the world's too. In
+    ``swarmvlm up --rt-priority N`` the world sets its priority before any session opens, so
+    all of its threads have it."""
     if not priority:
         yield
         return
     from shared.runtime import set_rt_priority
 
     schedule_process(router_pid, priority)
-    set_rt_priority(priority)
+    set_rt_priority(priority)  # this thread first: its clear error where the kernel refuses
+    schedule_process(os.getpid(), priority)
     try:
         yield
     finally:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        schedule_process(os.getpid(), 0)
         schedule_process(router_pid, 0)
 
 
