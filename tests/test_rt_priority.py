@@ -159,3 +159,56 @@ def test_the_launcher_passes_no_priority_through_the_environment(
     with Stack(StackSpec(log_dir=tmp_path)) as stack:
         assert stack.start("camera", [sys.executable, "-c", show]).wait(30) == 0
     assert (tmp_path / "camera.log").read_text() == "None"
+
+
+def test_the_bus_benchmark_runs_the_world_wholly_at_the_priority(tmp_path: Path) -> None:
+    """``bench/bus_latency.py --rt-priority``: its process plays the world, and Zenoh's runtime
+    threads in it were started by an earlier session (the bare ping-pong's) at the ordinary
+    scheduler. ``rt_phase`` must put those under SCHED_FIFO too, as ``swarmvlm up`` has every
+    thread of the world, and the router's; and give both back after. In a process of its own,
+    with a real router and a real client session."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    script = textwrap.dedent(f"""
+        import os, sys, time
+        sys.path.insert(0, {str(Path(__file__).resolve().parents[1] / "bench")!r})
+        import zenoh
+        from bus_latency import rt_phase
+        from sim.launcher import Stack, StackSpec
+
+        def policies(pid):
+            return {{os.sched_getscheduler(int(t)) for t in os.listdir(f"/proc/{{pid}}/task")}}
+
+        with Stack(StackSpec(endpoint={endpoint!r})) as stack:
+            router = stack.start("router")
+            c = zenoh.Config()
+            c.insert_json5("mode", '"client"')
+            c.insert_json5("connect/endpoints", '["{endpoint}"]')
+            c.insert_json5("scouting/multicast/enabled", "false")
+            c.insert_json5("connect/timeout_ms", "10000")
+            s = zenoh.open(c)  # as the first bare ping-pong: Zenoh's threads start here
+            try:
+                before = len(os.listdir("/proc/self/task"))
+                with rt_phase(router.pid, 4):
+                    during = policies(os.getpid()), policies(router.pid)
+                after = policies(os.getpid()), policies(router.pid)
+            except PermissionError:
+                print("refused")
+                raise SystemExit(0)
+            finally:
+                s.close()
+        print(before > 1, during == ({{os.SCHED_FIFO}}, {{os.SCHED_FIFO}}),
+              after == ({{os.SCHED_OTHER}}, {{os.SCHED_OTHER}}))
+    """)
+    out = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])},
+    )
+    assert out.returncode == 0, out.stderr
+    if not _granted(4):
+        assert out.stdout.strip() == "refused"
+        return
+    assert out.stdout.strip() == "True True True", out.stdout + out.stderr
