@@ -208,10 +208,7 @@ def rt_phase(router_pid: int, priority: int) -> Iterator[None]:
     if not priority:
         yield
         return
-    from shared.runtime import set_rt_priority
-
     schedule_process(router_pid, priority)
-    set_rt_priority(priority)  # this thread first: its clear error where the kernel refuses
     schedule_process(os.getpid(), priority)
     try:
         yield
@@ -331,7 +328,7 @@ def agents_round_trip(
     ``echo_robot``, ``echo_drone``: that agent replaced by :data:`ECHO_AGENT` (with the robot's
     stand-in the robot stands still, and the run goes on to the scenario's time limit).
     ``rt_priority``: the agents started with ``--rt-priority`` (the caller puts the router
-    and this thread under it, :func:`rt_phase`)."""
+    and this process under it, :func:`rt_phase`)."""
     from shared import trace
     from shared.bus import Bus, bus_config
     from shared.keys import Keys

@@ -21,7 +21,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim.launcher import StackSpec, run_stack  # noqa: E402
+from shared.runtime import check_rt_priority  # noqa: E402
+from sim.launcher import StackSpec, role_priority, run_stack  # noqa: E402
 from sim.runner import run_scenario  # noqa: E402
 from sim.scenario import load_scenario  # noqa: E402
 
@@ -32,6 +33,10 @@ def main() -> None:
     ap.add_argument("--scenario", default="case4")
     ap.add_argument("--rt-priority", type=int, default=0, metavar="N")
     args = ap.parse_args()
+    try:
+        check_rt_priority(args.rt_priority)  # refuse before the first run, as swarmvlm up does
+    except (ValueError, PermissionError) as exc:
+        ap.error(str(exc))
     family = load_scenario(args.scenario).family
     rows: dict[str, list[float]] = {"sim": [], "up (no camera)": [], "up (camera 1 Hz)": []}
     same = {"up (no camera)": 0, "up (camera 1 Hz)": 0}
@@ -54,7 +59,7 @@ def main() -> None:
     if args.rt_priority:
         print(
             f"the stack's router, world and agents under SCHED_FIFO {args.rt_priority}, "
-            f"the camera at {max(args.rt_priority - 1, 0)}"
+            f"the camera at {role_priority('camera', args.rt_priority)}"
         )
     print(f"| {args.scenario}, lockstep | realtime factor (median) | min | max |")
     print("|---|---|---|---|")

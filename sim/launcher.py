@@ -45,6 +45,16 @@ def free_port() -> int:
 RT_ROLES = ("router", "world", "drone", "robot")
 
 
+def role_priority(role: str, priority: int) -> int:
+    """The ``SCHED_FIFO`` priority a stack run with ``--rt-priority priority`` gives ``role``
+    (0: the ordinary scheduler)."""
+    if role == "camera":
+        # below the loop: a render never holds a core against the world, the router or an
+        # agent, and ordinary processes never hold one against a render the world waits for
+        return max(priority - 1, 0)
+    return priority if role in RT_ROLES else 0
+
+
 @dataclass
 class StackSpec:
     scenario: str = "case4"
@@ -131,13 +141,7 @@ class Stack:
 
     def argv(self, role: str) -> list[str]:
         argv = self._argv(role)
-        priority = self.spec.rt_priority
-        if role == "camera":
-            # below the loop: a render never holds a core against the world, the router or an
-            # agent, and ordinary processes never hold one against a render the world waits for
-            priority = max(priority - 1, 0)
-        elif role not in RT_ROLES:
-            priority = 0
+        priority = role_priority(role, self.spec.rt_priority)
         if priority:
             argv += ["--rt-priority", str(priority)]
         return argv
