@@ -38,7 +38,7 @@ compose-client:
 lint: $(STAMP)
 	.venv/bin/ruff check .
 	.venv/bin/ruff format --check .
-	.venv/bin/mypy shared agents sim services
+	.venv/bin/mypy shared agents sim services evaluation swarmvlm
 
 ## bench: the benchmarks under bench/ (not part of the tests)
 bench: $(STAMP)

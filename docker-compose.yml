@@ -25,7 +25,7 @@
 # have never been built here.
 
 x-bus-env: &bus-env
-  # how every swarmvlm process joins the bus (shared/bus.py BusConfig.from_env, shared/cli.py)
+  # how every swarmvlm process joins the bus (shared/bus BusConfig.from_env, swarmvlm/cli)
   SWARMVLM_ZENOH_MODE: client
   SWARMVLM_ZENOH_CONNECT: tcp/router:7447
   SWARMVLM_ZENOH_MULTICAST: "0"

@@ -35,7 +35,7 @@ from agents.drone.agent import DroneAgent  # noqa: E402
 from agents.robot.agent import RobotAgent  # noqa: E402
 from shared.messages import RobotCommand, vec2  # noqa: E402
 from sim.runner import run_scenario  # noqa: E402
-from sim.scenario import load_scenario  # noqa: E402
+from sim.scenarios import load_scenario  # noqa: E402
 
 
 def _timed(cls: type, key: Any, out: dict[str, list[float]]) -> None:

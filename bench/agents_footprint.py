@@ -16,7 +16,7 @@ that router, each its own process. Every process's resident memory (``VmRSS`` in
 ``/proc/<pid>/status``) is sampled every 20 ms and its peak over the run reported, with the
 kernel's own high-water mark (``VmHWM``) beside it for the agents.
 
-Targets: under 200 MB installed, under 80 MB resident per agent. MB here are 10^6 bytes.
+Budgets: under 200 MB installed, under 80 MB resident per agent. MB here are 10^6 bytes.
 Prints a Markdown table.
 """
 
@@ -37,11 +37,20 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sim.launcher import Stack, StackSpec  # noqa: E402
+from sim.nodes.launcher import Stack, StackSpec  # noqa: E402
 
 # what a wheel of the project is built from
-SOURCES = ("pyproject.toml", "README.md", "shared", "agents", "sim", "services")
-# targets [MB]
+SOURCES = (
+    "pyproject.toml",
+    "README.md",
+    "shared",
+    "agents",
+    "sim",
+    "services",
+    "evaluation",
+    "swarmvlm",
+)
+# budgets [MB]
 SIZE_TARGET_MB = 200.0
 RSS_TARGET_MB = 80.0
 # resident memory is sampled this often [s]

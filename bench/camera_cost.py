@@ -22,15 +22,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim.camera import (  # noqa: E402
+from sim.physics.camera import (  # noqa: E402
     LIGHTING_PRESETS,
     TopDownCamera,
     encode_jpeg,
     encode_png,
     post_process,
 )
-from sim.scenario import load_scenario  # noqa: E402
-from sim.world import World, p  # noqa: E402
+from sim.physics.world import World, p  # noqa: E402
+from sim.scenarios import load_scenario  # noqa: E402
 
 
 def ms(fn: Callable[[], object], n: int) -> float:

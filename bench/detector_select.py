@@ -23,10 +23,10 @@ sys.path.insert(0, str(ROOT))
 def main() -> None:
     import torch
 
+    from evaluation.detector.data import DataConfig, build_dataset
+    from evaluation.detector.train import evaluate_dataset
     from services.vlm_rag.backends.detector import DEFAULT_WEIGHTS
-    from services.vlm_rag.detector.data import DataConfig, build_dataset
-    from services.vlm_rag.detector.model import TTA_MODES, predict
-    from services.vlm_rag.detector.train import evaluate_dataset, load_net
+    from services.vlm_rag.detector.model import TTA_MODES, load_net, predict
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--thresholds", default="0.25,0.3,0.4,0.5")

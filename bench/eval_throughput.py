@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/eval_throughput.py [--trials 40] [--scenario case4] [--params oracle]
 
-The same trials (seeds 0..N-1 of one family) go through ``sim.trials.run_trials`` with one
+The same trials (seeds 0..N-1 of one family) go through ``evaluation.trials.run_trials`` with one
 worker (in this process) and then with two spawned workers; the wall time of each includes
 the workers' start-up, as a user of ``eval`` waits for it. The rows must be identical (a
 trial is deterministic), which the script checks.
@@ -18,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim.trials import run_trials, specs_for  # noqa: E402
+from evaluation.trials import run_trials, specs_for  # noqa: E402
 
 
 def main() -> None:

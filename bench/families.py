@@ -18,13 +18,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim.metrics import wilson_interval  # noqa: E402
-from sim.scenario import SCENARIO_NAMES  # noqa: E402
+from evaluation.stats import wilson_interval  # noqa: E402
+from sim.scenarios import SCENARIO_NAMES  # noqa: E402
 
 
 def _one(job: tuple[str, int]) -> dict[str, object]:
-    from sim.generate import generate
     from sim.runner import run_scenario
+    from sim.scenarios.generate import generate
 
     name, seed = job
     summary = run_scenario(generate(name, seed))

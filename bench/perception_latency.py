@@ -44,14 +44,14 @@ def frame_png(name: str) -> bytes:
 
 
 def start(backend: str, cache: bool) -> tuple[subprocess.Popen[bytes], str]:
-    from sim.launcher import free_port
+    from sim.nodes.launcher import free_port
 
     port = free_port()
     env = {**os.environ, "SWARMVLM_PERCEPTION_CASES_PATH": f"/tmp/bench-cases-{port}.json"}
     if not cache:
         env["SWARMVLM_PERCEPTION_EMBED_CACHE_SIZE"] = "0"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "shared.cli", "serve", "--backend", backend, "--port", str(port)],
+        [sys.executable, "-m", "swarmvlm.cli", "serve", "--backend", backend, "--port", str(port)],
         env=env,
         stdin=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

@@ -20,7 +20,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim.runner import run_scenario  # noqa: E402
-from sim.scenario import load_scenario  # noqa: E402
+from sim.scenarios import load_scenario  # noqa: E402
 
 # SwarmVLM Table II (deviation) and Table III (drone / robot trajectory length)
 PAPER = {

@@ -22,9 +22,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from shared.runtime import check_rt_priority  # noqa: E402
-from sim.launcher import StackSpec, role_priority, run_stack  # noqa: E402
+from sim.nodes.launcher import StackSpec, role_priority, run_stack  # noqa: E402
 from sim.runner import run_scenario  # noqa: E402
-from sim.scenario import load_scenario  # noqa: E402
+from sim.scenarios import load_scenario  # noqa: E402
 
 
 def main() -> None:

@@ -21,13 +21,15 @@ ENV PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 RUN python -m venv /opt/venv
 WORKDIR /src
-# the project's metadata and its packages (shared/cli.py imports services' command-line
-# module at start, so every package is installed; only the extras decide what is heavy)
+# the project's metadata and its packages (the command line registers every group's commands
+# at start, so every package is installed; only the extras decide what is heavy)
 COPY pyproject.toml README.md ./
 COPY shared ./shared
 COPY agents ./agents
 COPY sim ./sim
 COPY services ./services
+COPY evaluation ./evaluation
+COPY swarmvlm ./swarmvlm
 RUN /opt/venv/bin/pip install ".[agents]"
 
 FROM python:3.11.7-slim-bookworm

@@ -30,6 +30,8 @@ COPY shared ./shared
 COPY agents ./agents
 COPY sim ./sim
 COPY services ./services
+COPY evaluation ./evaluation
+COPY swarmvlm ./swarmvlm
 RUN /opt/venv/bin/pip install ".[perception,gpu]"
 
 FROM nvidia/cuda:13.0.2-runtime-ubuntu24.04

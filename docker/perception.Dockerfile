@@ -27,6 +27,8 @@ COPY shared ./shared
 COPY agents ./agents
 COPY sim ./sim
 COPY services ./services
+COPY evaluation ./evaluation
+COPY swarmvlm ./swarmvlm
 RUN /opt/venv/bin/pip install ".[perception]"
 
 FROM python:3.11.7-slim-bookworm

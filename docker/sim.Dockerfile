@@ -26,6 +26,8 @@ COPY shared ./shared
 COPY agents ./agents
 COPY sim ./sim
 COPY services ./services
+COPY evaluation ./evaluation
+COPY swarmvlm ./swarmvlm
 RUN /opt/venv/bin/pip install ".[sim]"
 
 FROM python:3.11.7-slim-bookworm

@@ -1,6 +1,6 @@
 """The top-down camera's pinhole model: calibration, PyBullet matrices, pixel <-> world.
 
-Pure numpy (no pybullet): the simulator's renderer (``sim/camera.py``) and the perception
+Pure numpy (no pybullet): the simulator's renderer (``sim/physics/camera.py``) and the perception
 service share this one model, so a pixel the renderer drew and a pixel perception reads back
 mean the same floor point.
 

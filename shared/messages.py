@@ -1,11 +1,11 @@
-"""Every message on the wire: frozen pydantic models, compact JSON, and a decoder that never raises.
+"""Every message on the wire: frozen pydantic models, sent as compact JSON (``shared.codec``).
 
     from shared.messages import Pose, Decoder, encode
 
     payload = encode(Pose(t=0.0, tick=0, position=(0, 0, 1), velocity=(0, 0, 0), yaw=0.0))
     pose = Decoder(Pose, "swarmvlm/default/drone/1/pose")(payload)  # a Pose, or None if bad
 
-Conventions shared by every model (CONTRACTS.md, "Frames, units, geometry"):
+Conventions shared by every model (docs/DESIGN.md, "Frames and units"):
 
 - World frame ENU (x east, y north, z up); metres, seconds, radians; yaw counter-clockwise from +x.
 - ``t`` [s] is the source's time: sim time in ``lockstep``, wall time in ``realtime``.
@@ -17,24 +17,23 @@ Conventions shared by every model (CONTRACTS.md, "Frames, units, geometry"):
 - Unknown fields are rejected (``extra="forbid"``), so a renamed field is caught, not ignored.
 
 A bad payload (not JSON, the wrong model, another schema version, a value out of range) is
-dropped by :class:`Decoder`: it returns ``None``, counts the drop in :data:`DROPS` under the key
-expression, and logs a warning at most once per key every :data:`WARN_PERIOD_S` seconds.
+dropped by ``shared.codec.Decoder``: it returns ``None``, counts the drop under the key
+expression, and logs a warning at most once per key every few seconds. ``Decoder``, ``encode``
+and ``drop_counts`` are re-exported here, beside the models they carry.
 """
 
 from __future__ import annotations
 
-import collections
-import logging
-import threading
-import time
 from collections.abc import Callable
-from typing import Any, Generic, Literal, TypeVar
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from shared.params import ParamsSource
+from shared.codec import Decoder, drop_counts, encode
+from shared.params import PARAM_BOUNDS, ParamsSource
+from shared.summary import RunSummary
 
-logger = logging.getLogger(__name__)
+__all__ = ["Decoder", "drop_counts", "encode"]  # and every model below
 
 # (x, y, z) [m] or [m/s]; world frame ENU
 Vec3 = tuple[float, float, float]
@@ -44,6 +43,15 @@ Timing = Literal["lockstep", "realtime"]
 
 # the one place a model's configuration is written
 _CONFIG = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+def bounded(name: str) -> Any:
+    """A required field inside ``shared.params.PARAM_BOUNDS[name]``: the one envelope of the
+    impedance parameters, so a set outside it is a malformed payload, dropped on receipt."""
+    b = PARAM_BOUNDS[name]
+    if b.low_open:
+        return Field(gt=b.low, le=b.high)
+    return Field(ge=b.low, le=b.high)
 
 
 class Message(BaseModel):
@@ -329,20 +337,21 @@ class CameraFrame(Message):
 
 
 class ActiveParamsMsg(Message):
-    """The impedance parameters in use, published by the robot agent (CONTRACTS.md)."""
+    """The impedance parameters in use, published by the robot agent (docs/DESIGN.md,
+    "Parameters")."""
 
     # source time [s]
     t: float
     # "I".."VI", or "<case_id>@<revision>" for a tuned set
     case_id: str
     # virtual mass [kg]
-    m: float = Field(gt=0.0)
+    m: float = bounded("m")
     # virtual stiffness [N/m]
-    k: float = Field(gt=0.0)
+    k: float = bounded("k")
     # virtual damping [N*s/m]
-    d: float = Field(gt=0.0)
+    d: float = bounded("d")
     # deflection coefficient [-]
-    f_coeff: float = Field(ge=0.0)
+    f_coeff: float = bounded("f_coeff")
     source: ParamsSource
     # increases by one on every change
     version: int = Field(ge=0)
@@ -352,7 +361,8 @@ class ParamsRequest(Message):
     """An operator's ``params set <case_id>`` or ``params clear``."""
 
     action: Literal["set", "clear"]
-    case_id: str | None = None
+    # a case of Table I, "I".."VI"
+    case_id: str | None = Field(default=None, max_length=16)
     # source time [s]
     t: float = 0.0
 
@@ -372,14 +382,14 @@ class PerceptionParams(Message):
     confident: bool
     # retrieval distance to the matched case [-]
     distance: float
-    # [kg]
-    m: float
-    # [N/m]
-    k: float
-    # [N*s/m]
-    d: float
-    # [-]
-    f_coeff: float
+    # virtual mass [kg]
+    m: float = bounded("m")
+    # virtual stiffness [N/m]
+    k: float = bounded("k")
+    # virtual damping [N*s/m]
+    d: float = bounded("d")
+    # deflection coefficient [-]
+    f_coeff: float = bounded("f_coeff")
 
 
 # --- the mission ---------------------------------------------------------------------------
@@ -443,25 +453,10 @@ class RunOutcome(Message):
 
     # source time [s]
     t: float
-    summary: dict[str, Any]
+    summary: RunSummary
 
 
-# --- encoding and decoding -----------------------------------------------------------------
-
-M = TypeVar("M", bound=BaseModel)
-
-# drops of bad payloads, by key expression; read it through drop_counts()
-DROPS: collections.Counter[str] = collections.Counter()
-# at most one warning per key in this many seconds [s]
-WARN_PERIOD_S = 5.0
-# how much of a failure's reason a warning shows [characters]
-REASON_CHARS = 80
-
-# the clock of the rate limit [s]; a test may replace it
-_monotonic: Callable[[], float] = time.monotonic
-_lock = threading.Lock()
-# key -> (monotonic time of the last warning [s], drops since then)
-_last_warning: dict[str, tuple[float, int]] = {}
+# --- helpers -------------------------------------------------------------------------------
 
 
 def at_tick(tick: int | None) -> Callable[[Any], bool]:
@@ -491,70 +486,3 @@ def vec2(a: Any) -> Vec2:
 def vec3(a: Any) -> Vec3:
     """(x, y, z) of a numpy array or sequence as plain floats."""
     return (float(a[0]), float(a[1]), float(a[2]))
-
-
-def encode(msg: BaseModel) -> bytes:
-    """The message as compact UTF-8 JSON."""
-    return msg.model_dump_json().encode("utf-8")
-
-
-def drop_counts() -> dict[str, int]:
-    """A copy of the drop counts, by key expression."""
-    with _lock:
-        return dict(DROPS)
-
-
-def _reason(exc: Exception) -> str:
-    """A short account of why a payload was rejected, never the payload itself."""
-    if isinstance(exc, ValidationError):
-        errors = exc.errors(include_url=False, include_input=False, include_context=False)
-        if errors:
-            first = errors[0]
-            loc = ".".join(str(part) for part in first["loc"]) or "<root>"
-            text = f"{len(errors)} error(s), first {first['type']} at {loc}: {first['msg']}"
-        else:
-            text = f"invalid: {exc.title}"
-    else:
-        text = f"{type(exc).__name__}: {exc}"
-    return text[:REASON_CHARS]
-
-
-def _record_drop(key: str, model: str, exc: Exception) -> None:
-    now = _monotonic()
-    with _lock:
-        DROPS[key] += 1
-        last, since = _last_warning.get(key, (-float("inf"), 0))
-        if now - last < WARN_PERIOD_S:
-            _last_warning[key] = (last, since + 1)
-            return
-        _last_warning[key] = (now, 0)
-        total = DROPS[key]
-    logger.warning(
-        "dropped a bad %s on %s (%d dropped on this key, %d since the last warning): %s",
-        model,
-        key,
-        total,
-        since,
-        _reason(exc),
-    )
-
-
-class Decoder(Generic[M]):
-    """Bytes to a message of one model, or ``None`` (counted and logged) when they are not one.
-
-    Safe to call from a Zenoh callback thread: it never raises.
-    """
-
-    def __init__(self, model: type[M], key: str) -> None:
-        self.model = model
-        self.key = key
-
-    def __call__(self, payload: bytes) -> M | None:
-        try:
-            return self.model.model_validate_json(payload)
-        except Exception as exc:  # a bad payload must never raise into the caller's thread
-            _record_drop(self.key, self.model.__name__, exc)
-            return None
-
-    def __repr__(self) -> str:
-        return f"Decoder({self.model.__name__}, {self.key!r})"

@@ -4,6 +4,11 @@
 damping d [N*s/m] of the drone-robot link (paper eq. 2) and the dimensionless
 deflection coefficient ``f_coeff`` ("F" in the paper's Table I) that scales the
 robot's obstacle links (paper eq. 3).
+
+One envelope bounds them everywhere (``PARAM_BOUNDS``): the service's case database and its
+answers, the bus messages that carry a set (``PerceptionParams``, ``ActiveParamsMsg``) and the
+robot's own ``ImpedanceParams``. A message outside it is dropped where it enters a process,
+like any malformed payload, and the robot keeps the set it has (docs/DESIGN.md, "Parameters").
 """
 
 from __future__ import annotations
@@ -17,8 +22,51 @@ ParamsSource = Literal["default", "operator", "perception", "tuned"]
 
 
 @dataclass(frozen=True)
+class Bound:
+    """The range a parameter may take: ``low < x`` (``low_open``) or ``low <= x``, and
+    ``x <= high``; always finite."""
+
+    low: float
+    high: float
+    low_open: bool = True
+
+    def check(self, name: str, value: float) -> None:
+        """Raise ``ValueError`` naming ``params.<name>`` and the range when ``value`` is out."""
+        if not self.holds(value):
+            raise ValueError(f"params.{name} must be {self.describe()}, got {value!r}")
+
+    def holds(self, value: float) -> bool:
+        """Whether ``value`` is a finite number inside the range."""
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            return False
+        above = v > self.low if self.low_open else v >= self.low
+        return math.isfinite(v) and above and v <= self.high
+
+    def describe(self) -> str:
+        return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}]"
+
+
+# The one envelope of every parameter set, wherever it comes from. m, k and d are strictly
+# positive (a link without mass, stiffness or damping is no mass-spring-damper) and bounded
+# above where Table I's rows are a small fraction of the bound; f_coeff scales a deflection
+# of k_impF * r_imp, so above 2 a link would push the robot twice its influence radius aside.
+PARAM_BOUNDS: dict[str, Bound] = {
+    # virtual mass [kg]
+    "m": Bound(0.0, 50.0),
+    # virtual stiffness [N/m]
+    "k": Bound(0.0, 500.0),
+    # virtual damping [N*s/m]
+    "d": Bound(0.0, 500.0),
+    # deflection coefficient [-]
+    "f_coeff": Bound(0.0, 2.0, low_open=False),
+}
+
+
+@dataclass(frozen=True)
 class ImpedanceParams:
-    """One set of impedance parameters; all strictly positive and finite."""
+    """One set of impedance parameters, inside ``PARAM_BOUNDS``."""
 
     # virtual mass [kg]
     m: float
@@ -30,12 +78,8 @@ class ImpedanceParams:
     f_coeff: float
 
     def __post_init__(self) -> None:
-        for name in ("m", "k", "d"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"params.{name} must be a positive finite number, got {value!r}")
-        if not (math.isfinite(self.f_coeff) and 0.0 <= self.f_coeff <= 2.0):
-            raise ValueError(f"params.f_coeff must lie in [0, 2], got {self.f_coeff!r}")
+        for name, bound in PARAM_BOUNDS.items():
+            bound.check(name, getattr(self, name))
 
     @property
     def damping_ratio(self) -> float:

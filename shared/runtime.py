@@ -41,6 +41,7 @@ def setup_logging(role: str, verbose: bool = False) -> None:
     )
     root.addHandler(handler)
     root.setLevel(logging.DEBUG if verbose else logging.INFO)
+    logging.getLogger(__name__).debug("logging at DEBUG")
 
 
 def install_signal_handlers(stop: threading.Event) -> None:
@@ -65,7 +66,7 @@ def check_timing(timing: str) -> Timing:
 def is_stale(
     timing: Timing, msg_t: float, now_t: float, age_s: float | None, limit_s: float
 ) -> bool:
-    """CONTRACTS.md "Timing": in lockstep staleness is judged on sim time (the message's
+    """docs/DESIGN.md, "Timing": in lockstep staleness is judged on sim time (the message's
     stamp against now), in realtime on the time since the message was received, so clock
     skew between boards does not matter."""
     if timing == "lockstep":

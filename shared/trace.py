@@ -1,7 +1,6 @@
 """Timestamps of the bus's events, to see where a round trip's time goes.
 
-    SWARMVLM_TRACE_DIR=/tmp/trace swarmvlm up --scenario case4
-    .venv/bin/python bench/bus_latency.py --trace        # sets it, and prints the breakdown
+    SWARMVLM_TRACE_DIR=/tmp/trace swarmvlm up --scenario case4   # one file per process
 
 Off unless ``SWARMVLM_TRACE_DIR`` is set when the process starts; :func:`mark` then costs one
 function call. When on, the bus marks each publish (``put`` before encoding, ``sent`` once
@@ -48,7 +47,7 @@ def events() -> list[tuple[int, str]]:
 
 def discard() -> None:
     """Stop marking and forget this process's marks, so that nothing is written at exit: for a
-    process that reads its own marks and removes the folder itself (``bench/bus_latency.py``)."""
+    process that reads its own marks and removes the folder itself."""
     global _DIR
     _DIR = None
     _EVENTS.clear()

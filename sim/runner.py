@@ -23,9 +23,10 @@ from agents.drone.agent import DroneAgent, DroneAgentConfig, berth_for
 from agents.robot.agent import RobotAgent, RobotAgentConfig, RobotCommand
 from shared.geometry import norm2
 from shared.params import TABLE_I, ActiveParams, resolve_params
+from shared.summary import RunSummary
 from sim.metrics import max_deviation, path_length
-from sim.scenario import Scenario
-from sim.world import World, WorldConfig
+from sim.physics.world import World, WorldConfig
+from sim.scenarios.spec import Scenario
 
 logger = logging.getLogger(__name__)
 
@@ -78,32 +79,6 @@ def active_params_for(scenario: Scenario, spec: str | None) -> ActiveParams:
         return ActiveParams(scenario.family, TABLE_I[scenario.family], "default", 0)
     case_id, params = resolve_params(spec)
     return ActiveParams(case_id, params, "operator", 1)
-
-
-# The keys every run's summary has (README, "The summary"); ``up`` adds a few.
-SUMMARY_KEYS: frozenset[str] = frozenset(
-    {
-        "scenario",
-        "family",
-        "seed",
-        "success",
-        "clean_success",
-        "reason",
-        "collisions",
-        "drone_path_m",
-        "robot_path_m",
-        "max_deviation_m",
-        "min_clearance_m",
-        "safety_interventions",
-        "obstacle_links_formed",
-        "stuck",
-        "time_to_goal_s",
-        "sim_time_s",
-        "wall_time_s",
-        "realtime_factor",
-        "params",
-    }
-)
 
 
 def _v(a: Any) -> list[float]:
@@ -177,7 +152,7 @@ class RunTrace:
         links_formed: int,
         wall: float,
         active: ActiveParams,
-    ) -> dict[str, Any]:
+    ) -> RunSummary:
         sim_t = world.t
         d_xy = np.array(self.drone_xy).reshape(-1, 2)
         r_xy = np.array(self.robot_xy).reshape(-1, 2)
@@ -187,7 +162,7 @@ class RunTrace:
             reason = "collision"
         else:
             reason = "stuck" if self.stuck else "time limit"
-        return {
+        fields: dict[str, Any] = {
             "scenario": sc.name,
             "family": sc.family,
             "seed": sc.seed,
@@ -210,10 +185,11 @@ class RunTrace:
             "realtime_factor": round(sim_t / wall, 2) if wall > 0 else None,
             "params": active.to_dict(),
         }
+        return RunSummary(**fields)
 
 
 class Runner:
-    """One run of a scenario; ``run()`` returns the summary dict."""
+    """One run of a scenario; ``run()`` returns its summary."""
 
     def __init__(
         self,
@@ -238,29 +214,29 @@ class Runner:
         self.robot = RobotAgent(self.cfg.robot, active, goal, arena, tall)
         self.goal = goal
         self.record_path = Path(record) if record else None
-        # a sim.live.LiveView: the record's channels streamed as the run goes, at real time
+        # a sim.records.live.LiveView: the record's channels streamed as the run goes, at real time
         self.live = live
 
-    def run(self) -> dict[str, Any]:
-        from sim.record import RunRecorder
+    def run(self) -> RunSummary:
+        from sim.records.record import RunRecorder
 
         recorder = RunRecorder(self.record_path) if self.record_path else None
         sink: Any = recorder
         if self.live is not None:  # the live view is its owner's to close
-            from sim.live import Tee
+            from sim.records.live import Tee
 
             sink = Tee(recorder, self.live)
         try:
             summary = self._loop(sink)
             if sink is not None:
-                sink.write("/outcome", self.world.t, summary)
+                sink.write("/outcome", self.world.t, summary.as_dict())
             return summary
         finally:
             if recorder is not None:
                 recorder.close()
             self.world.close()
 
-    def _loop(self, rec: Any) -> dict[str, Any]:
+    def _loop(self, rec: Any) -> RunSummary:
         sc, cfg, world = self.scenario, self.cfg, self.world
         dt = world.dt_control
         n_max = int(math.ceil(sc.time_limit_s / dt))
@@ -322,7 +298,7 @@ def record_tick(
     cmd: Any,
     movers: list[tuple[str, np.ndarray]] | None,
 ) -> None:
-    """One control period into the run's record (``sim.record`` channels). ``cmd`` is the
+    """One control period into the run's record (``sim.records.record`` channels). ``cmd`` is the
     robot agent's command, in process or as received over the bus (same fields);
     ``setpoint_pos`` / ``cmd`` may be None when none has arrived yet."""
     rec.write(
@@ -387,8 +363,8 @@ def run_scenario(
     record: str | Path | None = None,
     gui: bool = False,
     live: Any = None,
-) -> dict[str, Any]:
-    """Run one scenario to its end and return the summary (CONTRACTS.md metrics); with
-    ``live`` (a ``sim.live.LiveView``) at real time, streaming as it goes."""
+) -> RunSummary:
+    """Run one scenario to its end and return its summary (docs/DESIGN.md, "Metrics"); with
+    ``live`` (a ``sim.records.live.LiveView``) at real time, streaming as it goes."""
     active = active_params_for(scenario, params)
     return Runner(scenario, active, cfg, record, gui, live=live).run()

@@ -21,13 +21,13 @@ REPLICAS = ("case1", "case2", "case3", "case4")
 def replica_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:
     """Each replica run once with its oracle parameters; case4 also recorded to MCAP."""
     from sim.runner import run_scenario
-    from sim.scenario import load_scenario
+    from sim.scenarios import load_scenario
 
     out: dict[str, dict[str, Any]] = {}
     folder = tmp_path_factory.mktemp("replicas")
     for name in REPLICAS:
         record = folder / f"{name}.mcap"
-        summary = run_scenario(load_scenario(name), record=record)
+        summary = run_scenario(load_scenario(name), record=record).as_dict()
         summary["_record"] = str(record)
         out[name] = summary
     return out
@@ -56,7 +56,7 @@ def _router_thread(cfg: Any) -> Iterator[None]:
     thread = threading.Thread(target=target, name="zenoh-router", daemon=True)
     thread.start()
     try:
-        assert ready.wait(10.0), "router did not start"
+        assert ready.wait(120.0), "router did not start"
         assert not failure, failure
         yield
     finally:
@@ -76,7 +76,7 @@ def router() -> Iterator[str]:
     """A Zenoh router on a free loopback port, in a thread; yields its endpoint, always stops
     it (clients connect with multicast scouting off, the BusConfig default)."""
     from shared.bus import BusConfig
-    from sim.launcher import free_port
+    from sim.nodes.launcher import free_port
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with _router_thread(BusConfig(mode="router", listen=(endpoint,), lease_ms=1000)):

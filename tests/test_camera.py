@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from PIL import Image
 
 from shared.camera_model import CameraCalibration
-from sim.appearance import (
+from sim.physics.appearance import (
     Appearance,
     BodyIds,
     TextureSpec,
@@ -29,7 +29,7 @@ from sim.appearance import (
     sample_appearance,
     texture_image,
 )
-from sim.camera import LIGHTING_PRESETS, TopDownCamera, decode_png, encode_png, save_png
+from sim.physics.camera import LIGHTING_PRESETS, TopDownCamera, decode_png, encode_png, save_png
 
 pytestmark = pytest.mark.sim
 

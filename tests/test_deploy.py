@@ -3,8 +3,8 @@
 No Docker engine runs here, so nothing is built or started: ``docker-compose config`` validates
 the compose file (and resolves its anchors and variables), and every command, flag and
 environment variable in it is checked against what the project really has: the sub-commands'
-``--help``, the bus's environment fields (shared/bus.py), the command-line options' ``envvar``
-and the perception service's settings (services/vlm_rag/settings.py).
+``--help``, the bus's environment fields (shared/bus/config.py), the command-line options'
+``envvar`` and the perception service's settings (services/vlm_rag/settings.py).
 """
 
 from __future__ import annotations
@@ -31,11 +31,11 @@ DOCKER = ROOT / "docker"
 DOCKERFILES = sorted(DOCKER.glob("*.Dockerfile"))
 # the command line of the environment running the tests (.venv/bin/swarmvlm under make test)
 _SCRIPT = Path(sys.executable).parent / "swarmvlm"
-SWARMVLM = [str(_SCRIPT)] if _SCRIPT.is_file() else [sys.executable, "-m", "shared.cli"]
+SWARMVLM = [str(_SCRIPT)] if _SCRIPT.is_file() else [sys.executable, "-m", "swarmvlm.cli"]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 EXTRAS: dict[str, list[str]] = PYPROJECT["project"]["optional-dependencies"]
 # the project's packages (where the code that reads the environment lives)
-PACKAGES = ("shared", "agents", "sim", "services")
+PACKAGES = ("shared", "agents", "sim", "services", "evaluation", "swarmvlm")
 # variables that libraries the project uses read, not the project itself
 THIRD_PARTY_ENV = {
     # huggingface_hub: the cache the vlm backend loads its model from (local files only)
@@ -150,11 +150,11 @@ def test_commands_are_real_subcommands_with_real_flags(
 
 @lru_cache(maxsize=1)
 def _bus_env_names() -> set[str]:
-    """``SWARMVLM_ZENOH_<FIELD>`` for each field that shared/bus.py reads from the environment
-    (the names ``_env_fields`` asks its ``get`` for)."""
+    """``SWARMVLM_ZENOH_<FIELD>`` for each field that shared/bus/config.py reads from the
+    environment (the names ``_env_fields`` asks its ``get`` for)."""
     from shared.bus import ENV_PREFIX
 
-    tree = ast.parse((ROOT / "shared" / "bus.py").read_text())
+    tree = ast.parse((ROOT / "shared" / "bus" / "config.py").read_text())
     func = next(
         n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef) and n.name == "_env_fields"
     )
@@ -177,7 +177,7 @@ def _cli_env_names() -> set[str]:
     """The ``envvar`` of every option of every sub-command (SWARMVLM_FLEET, SWARMVLM_TIMING...)."""
     import typer.main
 
-    from shared.cli import app
+    from swarmvlm.cli import app
 
     group: Any = typer.main.get_command(app)
     names: set[str] = set()

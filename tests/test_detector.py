@@ -32,9 +32,9 @@ def backend() -> DetectorBackend:
 
 
 def _world_frame(family: str, seed: int, lighting: str):  # type: ignore[no-untyped-def]
-    from services.vlm_rag.detector.data import place_agents
-    from sim.generate import generate
-    from sim.world import World
+    from evaluation.detector.data import place_agents
+    from sim.physics.world import World
+    from sim.scenarios.generate import generate
 
     world = World(generate(family, seed))
     world.set_appearance(seed)
@@ -112,7 +112,7 @@ def test_counts_and_floor_on_fresh_frames(backend: DetectorBackend) -> None:
 @pytest.mark.sim
 def test_drone_and_robot_alone_are_not_obstacles(backend: DetectorBackend) -> None:
     """A layout's obstacles removed from view: the agents alone give an empty scene."""
-    from sim.world import p
+    from sim.physics.world import p
 
     world, _ = _world_frame("case1", 930, "good")
     with world:
@@ -148,8 +148,9 @@ def test_case4_two_frames_mark_the_mover(backend: DetectorBackend) -> None:
 
 @pytest.mark.sim
 def test_tiny_training_run_writes_loadable_weights(tmp_path: Path) -> None:
-    from services.vlm_rag.detector.data import Dataset, render_world
-    from services.vlm_rag.detector.train import TrainConfig, load_net, train
+    from evaluation.detector.data import Dataset, render_world
+    from evaluation.detector.train import TrainConfig, train
+    from services.vlm_rag.detector.model import load_net
 
     images, labels, poor, fam = render_world((0, 1_000_000, 4, 0.5))
     ds = Dataset(images, labels, poor, np.full(4, fam, np.uint8), np.full(4, 1_000_000))

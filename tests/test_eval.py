@@ -1,4 +1,4 @@
-"""Trials at scale, the tuner and the report (issue 5), on real runs kept small.
+"""Trials at scale, the tuner and the report, on real runs kept small.
 
 What these tests prove:
 
@@ -23,11 +23,8 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from services.vlm_rag.cases import CaseDatabase, default_cases_path
-from shared.cli import app
-from shared.params import CASE_IDS, TABLE_I
-from sim.metrics import mcnemar_one_sided, paired_difference
-from sim.trials import (
+from evaluation.stats import mcnemar_one_sided, paired_difference
+from evaluation.trials import (
     COLUMNS,
     TrialSpec,
     check_params_mode,
@@ -36,6 +33,9 @@ from sim.trials import (
     run_trials,
     summarise,
 )
+from services.vlm_rag.cases import CaseDatabase, default_cases_path
+from shared.params import CASE_IDS, TABLE_I
+from swarmvlm.cli import app
 
 pytestmark = pytest.mark.timeout(600)
 runner = CliRunner()
@@ -193,7 +193,7 @@ def test_summary_rates_carry_wilson_intervals(oracle_row: dict[str, Any]) -> Non
 def test_the_report_says_which_targets_hold(oracle_row: dict[str, Any], tmp_path: Path) -> None:
     """The report's text from a suite's results: the paper beside ours, the scale it was made
     at, and a missed target named (here: one family's oracle clean success below 99%)."""
-    from sim.report import FAMILIES, REPLICAS, render
+    from evaluation.report import FAMILIES, REPLICAS, render
 
     failed = {**oracle_row, "clean_success": False}
     figs = tmp_path / "results"

@@ -7,9 +7,9 @@ What these tests prove:
   the distance along the segment (checked against dense sampling) and 0 when they meet;
   ``Arena.wall_distance`` and ``Arena.contains`` are the distance to the nearest wall;
 * ``path_length``, ``point_to_polyline`` and ``max_deviation`` give the hand-computed
-  values of CONTRACTS.md's definitions (horizontal only);
+  values of docs/DESIGN.md's definitions (horizontal only);
 * ``wilson_interval`` gives the known 95% Wilson intervals, including 0/n and n/n;
-* ``sim.lidar.cast`` returns the exact range to a box face, a rotated box's corner, a
+* ``sim.physics.lidar.cast`` returns the exact range to a box face, a rotated box's corner, a
   cylinder and the walls, the nearest hit first, clipped at ``max_range``.
 """
 
@@ -22,9 +22,10 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from evaluation.stats import wilson_interval
 from shared.geometry import Arena, Obstacle2D, row_norms
-from sim.lidar import cast
-from sim.metrics import max_deviation, path_length, point_to_polyline, wilson_interval
+from sim.metrics import max_deviation, path_length, point_to_polyline
+from sim.physics.lidar import cast
 
 Z95 = 1.959964
 

@@ -8,7 +8,7 @@ What these tests prove:
   (``f_ext_w``) or through the spring's rest point (``delta_w``, since ``k*delta``
   enters like a force);
 * the state accumulates (a constant force reaches F/k), which a link that resets its
-  state every step (the pitfall in CASES.md) would not;
+  state every step (a known pitfall of earlier public code) would not;
 * a drone at constant velocity v is trailed by the steady lag ``-c_link*v/k``;
 * ``set_params`` mid-motion carries ``dx`` and ``dv`` over and the output stays
   continuous;

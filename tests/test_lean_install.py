@@ -80,9 +80,9 @@ def test_agents_extra_brings_nothing_heavy(lean_venv: Path) -> None:
 def test_project_is_installed_not_linked(lean_venv: Path) -> None:
     """The venv runs its own copy of the project (a wheel), not the working tree."""
     probe = (
-        "import json, shared.cli, importlib.metadata as md; "
+        "import json, swarmvlm.cli, importlib.metadata as md; "
         "d = md.distribution('swarmvlm'); "
-        "print(json.dumps({'file': shared.cli.__file__, "
+        "print(json.dumps({'file': swarmvlm.cli.__file__, "
         "'direct_url': d.read_text('direct_url.json')}))"
     )
     r = _run([str(lean_venv / "bin" / "python"), "-c", probe], lean_venv, lean_venv, timeout=60)

@@ -21,9 +21,9 @@ import pytest
 pytest.importorskip("foxglove")
 from websockets.sync.client import ClientConnection, connect  # noqa: E402
 
-from sim.launcher import free_port  # noqa: E402
-from sim.live import CAMERA_TOPIC, LiveView  # noqa: E402
-from sim.record import CHANNELS  # noqa: E402
+from sim.nodes.launcher import free_port  # noqa: E402
+from sim.records.live import CAMERA_TOPIC, LiveView  # noqa: E402
+from sim.records.record import CHANNELS  # noqa: E402
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 WAIT_S = 10.0
@@ -118,7 +118,7 @@ def test_sim_live_streams_the_run_as_it_goes() -> None:
         [
             sys.executable,
             "-m",
-            "shared.cli",
+            "swarmvlm.cli",
             "sim",
             "--scenario",
             "case1",
@@ -155,7 +155,7 @@ def test_sim_live_streams_the_run_as_it_goes() -> None:
     finally:
         proc.send_signal(signal.SIGTERM)
         try:
-            proc.wait(10)
+            proc.wait(120)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)

@@ -8,8 +8,10 @@ import logging
 from typing import Any
 
 import pytest
+from helpers import example_summary
 from pydantic import BaseModel, ValidationError
 
+from shared import codec
 from shared import messages as msgs
 from shared.keys import Keys
 from shared.messages import Decoder, drop_counts, encode
@@ -145,7 +147,7 @@ EXAMPLES: list[BaseModel] = [
     msgs.MissionCommand(action="goto", goal=(4.0, 0.0)),
     msgs.MissionCommand(action="estop", t=9.0),
     msgs.ObstaclePoses(t=3.0, tick=144, positions={"box_b": (1.1, -0.2)}),
-    msgs.RunOutcome(t=30.0, summary={"success": True, "path_length_m": 4.2, "cases": ["I"]}),
+    msgs.RunOutcome(t=30.0, summary=example_summary(timing="lockstep", perception=None)),
     # a plan that introduces preview 3, and one that refers to it
     msgs.DronePlan(**PLAN_FIELDS, preview_id=3, preview=[(4.0, 0.0), (4.5, 0.1), (5.0, 0.2)]),
     msgs.DronePlan(**PLAN_FIELDS, preview_id=3, preview_start=2),
@@ -217,7 +219,7 @@ def test_decoder_drops_and_counts_bad_payloads(payload: bytes) -> None:
     assert decode(payload) is None
     assert decode(payload) is None
     assert drop_counts()[key] == 2
-    assert msgs.DROPS[key] == 2
+    assert codec.DROPS[key] == 2
 
 
 def test_decoder_never_raises_even_on_a_non_bytes_payload() -> None:
@@ -238,17 +240,17 @@ def test_drop_counts_is_a_copy() -> None:
 def test_drop_warnings_are_rate_limited_and_short(caplog: pytest.LogCaptureFixture) -> None:
     key, other = _key("rate"), _key("rate_other")
     secret = b'{"t": "' + b"S" * 500 + b'"}'
-    with caplog.at_level(logging.WARNING, logger="shared.messages"):
+    with caplog.at_level(logging.WARNING, logger="shared.codec"):
         Decoder(msgs.Pose, key)(secret)
         Decoder(msgs.Pose, key)(b"\xff\x00garbage")
         Decoder(msgs.Pose, other)(b"\xff\x00garbage")
-    records = [r for r in caplog.records if r.name == "shared.messages"]
+    records = [r for r in caplog.records if r.name == "shared.codec"]
     assert [key in r.getMessage() for r in records] == [True, False]
     assert [other in r.getMessage() for r in records] == [False, True]
     assert "S" * 20 not in caplog.text  # the payload never reaches the log
     assert drop_counts()[key] == 2
     reason = records[0].getMessage().rsplit(": ", 1)[-1]
-    assert len(reason) <= msgs.REASON_CHARS
+    assert len(reason) <= codec.REASON_CHARS
 
 
 def test_drop_warning_comes_back_after_the_period(
@@ -256,11 +258,11 @@ def test_drop_warning_comes_back_after_the_period(
 ) -> None:
     key = _key("period")
     now = [1000.0]
-    monkeypatch.setattr(msgs, "_monotonic", lambda: now[0])
-    with caplog.at_level(logging.WARNING, logger="shared.messages"):
+    monkeypatch.setattr(codec, "_monotonic", lambda: now[0])
+    with caplog.at_level(logging.WARNING, logger="shared.codec"):
         for _ in range(3):
             Decoder(msgs.Pose, key)(b"x")
-        now[0] += msgs.WARN_PERIOD_S + 0.1
+        now[0] += codec.WARN_PERIOD_S + 0.1
         Decoder(msgs.Pose, key)(b"x")
     lines = [r.getMessage() for r in caplog.records if key in r.getMessage()]
     assert len(lines) == 2

@@ -2,7 +2,7 @@
 
 What these tests prove:
 
-* ``cluster_scan`` turns a synthetic 360-beam scan (ranges from ``sim.lidar.cast``) into
+* ``cluster_scan`` turns a synthetic 360-beam scan (ranges from ``sim.physics.lidar.cast``) into
   one obstacle per object with a faithful centre and radius, joins an object that
   straddles the scan's seam, and finds nothing in an empty scan;
 * ``is_mapped`` keeps walls and mapped tall obstacles out of the links;
@@ -39,7 +39,7 @@ from agents.robot.obstacle_links import (
 )
 from shared.geometry import Arena, Footprint, Obstacle2D
 from shared.params import TABLE_I
-from sim.lidar import cast
+from sim.physics.lidar import cast
 
 CFG = ObstacleLinkConfig()
 FP = Footprint()

@@ -1,4 +1,4 @@
-"""Which parameters are in use (CONTRACTS.md, "Parameters in use"), and what a change of
+"""Which parameters are in use (docs/DESIGN.md, "Parameters"), and what a change of
 them does to a moving robot: nothing jumps."""
 
 from __future__ import annotations

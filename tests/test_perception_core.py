@@ -1,12 +1,16 @@
 """The perception service's pure parts: the scene template, the case database, the confidence
-rules, motion marking and image decoding (no model, no HTTP)."""
+rules, motion marking, image decoding, the backend registry and the service's import graph (no
+model, no HTTP)."""
 
 from __future__ import annotations
 
+import ast
 import io
 import json
 import os
 import struct
+import subprocess
+import sys
 import zlib
 from pathlib import Path
 
@@ -30,6 +34,7 @@ from services.vlm_rag.images import ImageError, decode_image
 from services.vlm_rag.motion import mark_motion, match
 from services.vlm_rag.retrieval import RetrievalRules, decide
 from services.vlm_rag.scene import Scene, SceneObstacle, count_word, describe, describe_counts
+from shared.camera_model import CameraCalibration
 from shared.params import TABLE_I
 
 # ------------------------------------------------------------------------------ the scene
@@ -272,3 +277,66 @@ def test_bad_images_get_a_clear_error(data: bytes, kind: str, status: int, code:
     with pytest.raises(ImageError) as err:
         decode_image(data, kind, 4096 * 4096)
     assert (err.value.status, err.value.code) == (status, code)
+
+
+# --------------------------------------------------------------------- backends, imports
+
+
+def test_the_registry_names_the_backends_and_refuses_others() -> None:
+    from services.vlm_rag.backends.registry import backend_names, make_backend
+
+    assert backend_names() == ["detector", "openai", "vlm"]
+    with pytest.raises(ValueError, match="choose one of detector, openai, vlm"):
+        make_backend("nope", CameraCalibration())
+
+
+def test_importing_the_service_imports_no_model_library() -> None:
+    code = (
+        "import sys, services.vlm_rag.app, services.vlm_rag.backends.registry as r; "
+        "r.backend_names(); "
+        "print(sorted(m for m in ('torch', 'transformers', 'faiss', 'sentence_transformers') "
+        "if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def _service_imports() -> dict[str, set[str]]:
+    """Each module of services/vlm_rag -> the names it imports, at any depth (functions too)."""
+    root = Path(__file__).resolve().parents[1]
+    out: dict[str, set[str]] = {}
+    for f in (root / "services" / "vlm_rag").rglob("*.py"):
+        parts = list(f.relative_to(root).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts.pop()
+        names: set[str] = set()
+        for node in ast.walk(ast.parse(f.read_text(), str(f))):
+            if isinstance(node, ast.Import):
+                names.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom):
+                assert node.level == 0, f"{f}: relative import"
+                names.add(node.module or "")
+                names.update(f"{node.module}.{a.name}" for a in node.names)
+        out[".".join(parts)] = names
+    return out
+
+
+def test_the_service_modules_import_no_cycle_and_nothing_of_the_simulation() -> None:
+    imports = _service_imports()
+    for module, names in imports.items():
+        outside = {n.split(".")[0] for n in names} & {"sim", "evaluation", "agents", "swarmvlm"}
+        assert not outside, f"{module} imports {sorted(outside)}"
+    graph = {m: {n for n in names if n in imports and n != m} for m, names in imports.items()}
+    done: set[str] = set()
+
+    def visit(m: str, path: list[str]) -> None:
+        if m in path:
+            raise AssertionError("import cycle: " + " -> ".join([*path[path.index(m) :], m]))
+        if m in done:
+            return
+        for n in sorted(graph[m]):
+            visit(n, [*path, m])
+        done.add(m)
+
+    for m in sorted(graph):
+        visit(m, [])

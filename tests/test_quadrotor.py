@@ -12,14 +12,14 @@ import pybullet as p
 import pybullet_data
 import pytest
 
-from sim.flight_controller import (
+from sim.physics.flight_controller import (
     GRAVITY,
     ROTOR_YAW_SIGN,
     FlightController,
     FlightControllerConfig,
     QuadrotorConfig,
 )
-from sim.quadrotor import Quadrotor
+from sim.physics.quadrotor import Quadrotor
 
 pytestmark = pytest.mark.sim
 
@@ -110,7 +110,7 @@ def test_configs_reject_nonsense() -> None:
 
 
 def test_flight_controller_imports_no_simulator() -> None:
-    path = Path(__file__).resolve().parents[1] / "sim" / "flight_controller.py"
+    path = Path(__file__).resolve().parents[1] / "sim" / "physics" / "flight_controller.py"
     tree = ast.parse(path.read_text())
     roots = {
         alias.name.split(".")[0]

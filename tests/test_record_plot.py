@@ -20,8 +20,8 @@ from matplotlib.image import imread
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from sim.plot import plot_trajectory, plot_velocity
-from sim.record import CHANNELS, RunLog, RunRecorder, read_run
+from sim.records.plot import plot_trajectory, plot_velocity
+from sim.records.record import CHANNELS, RunLog, RunRecorder, read_run
 
 DT = 0.05  # sample period [s]
 DURATION = 8.0  # [s]
@@ -376,7 +376,7 @@ def test_exception_inside_with_keeps_a_readable_partial_run(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     path = tmp_path / "crash.mcap"
-    with caplog.at_level(logging.WARNING, logger="sim.record"):
+    with caplog.at_level(logging.WARNING, logger="sim.records.record"):
         with pytest.raises(ZeroDivisionError), RunRecorder(path) as rec:
             rec.write("/scenario", 0.0, SCENARIO)
             rec.write(

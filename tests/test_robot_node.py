@@ -19,7 +19,7 @@ from agents.robot.node import RobotNode, RobotNodeConfig
 from shared.bus import Bus, BusConfig
 from shared.keys import Keys
 from shared.messages import DronePlan, LidarScan, Pose
-from sim.scenario import load_scenario
+from sim.scenarios import load_scenario
 
 _fleets = itertools.count()
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from shared.runtime import RT_PRIORITY_ENV, check_rt_priority, set_rt_priority
-from sim.launcher import RT_ROLES, Stack, StackSpec, free_port
+from sim.nodes.launcher import RT_ROLES, Stack, StackSpec, free_port
 
 
 def _granted(priority: int = 5) -> bool:
@@ -173,7 +173,7 @@ def test_the_bus_benchmark_runs_the_world_wholly_at_the_priority(tmp_path: Path)
         sys.path.insert(0, {str(Path(__file__).resolve().parents[1] / "bench")!r})
         import zenoh
         from bus_latency import rt_phase
-        from sim.launcher import Stack, StackSpec
+        from sim.nodes.launcher import Stack, StackSpec
 
         def policies(pid):
             return {{os.sched_getscheduler(int(t)) for t in os.listdir(f"/proc/{{pid}}/task")}}

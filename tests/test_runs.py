@@ -7,10 +7,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from shared.summary import SUMMARY_KEYS
 from sim.metrics import point_to_polyline
-from sim.record import CHANNELS, read_run
-from sim.runner import SUMMARY_KEYS, run_scenario
-from sim.scenario import load_scenario
+from sim.records.record import CHANNELS, read_run
+from sim.runner import run_scenario
+from sim.scenarios import load_scenario
 
 pytestmark = pytest.mark.sim
 
@@ -20,7 +21,7 @@ def test_replicas_succeed_cleanly_with_paper_like_paths(
     name: str, replica_runs: dict[str, dict[str, Any]]
 ) -> None:
     s = replica_runs[name]
-    assert SUMMARY_KEYS <= set(s)
+    assert set(SUMMARY_KEYS) <= set(s)
     assert s["success"] and s["clean_success"], s
     assert s["collisions"] == 0 and s["safety_interventions"] == 0
     assert 4.0 <= s["drone_path_m"] <= 5.0
@@ -59,7 +60,7 @@ def test_plot_draws_the_paper_style_figure(
 ) -> None:
     from PIL import Image
 
-    from sim.plot import plot_trajectory
+    from sim.records.plot import plot_trajectory
 
     png = plot_trajectory(read_run(replica_runs["case4"]["_record"]), tmp_path / "case4.png")
     img = np.asarray(Image.open(png).convert("RGB")).astype(int)

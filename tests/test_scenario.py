@@ -10,8 +10,7 @@ import yaml
 from agents.robot.obstacle_links import influence_radius, project_on_polyline
 from shared.geometry import Footprint
 from shared.params import TABLE_I
-from sim.generate import K_CRUISE, generate, oracle_drone_path
-from sim.scenario import (
+from sim.scenarios import (
     FAMILY_OF,
     SCENARIO_DIR,
     SCENARIO_NAMES,
@@ -19,6 +18,7 @@ from sim.scenario import (
     load_scenario,
     parse_scenario,
 )
+from sim.scenarios.generate import K_CRUISE, generate, oracle_drone_path
 
 FAMILY_COUNTS = {  # (tall range, short range, moving at least)
     "I": ((1, 1), (1, 1), 0),
@@ -52,7 +52,7 @@ def test_replicas_start_about_4_m_from_the_goal() -> None:
 
 
 def test_replica_deflections_stay_under_half_a_metre() -> None:
-    """CONTRACTS.md: the replicas keep f_coeff * r_imp <= 0.5 m."""
+    """docs/DESIGN.md: the replicas keep f_coeff * r_imp <= 0.5 m."""
     fp = Footprint()
     for name in ("case1", "case2", "case3", "case4"):
         sc = load_scenario(name)
@@ -136,8 +136,9 @@ def test_seeded_layouts_are_deterministic_and_differ_by_seed(name: str) -> None:
 
 @pytest.mark.parametrize("name", SCENARIO_NAMES)
 def test_seeded_layouts_follow_the_family_and_the_solvability_rule(name: str) -> None:
-    """Counts per CASES.md; each short obstacle's offset from the oracle drone path is
-    at least r_o + half-width + 0.1 - k_cruise * f_coeff * r_imp (CONTRACTS.md)."""
+    """Counts per docs/DESIGN.md ("Scenarios"); each short obstacle's offset from the oracle
+    drone path is at least r_o + half-width + 0.1 - k_cruise * f_coeff * r_imp (docs/DESIGN.md,
+    "Scenarios")."""
     fp = Footprint()
     for seed in range(3):
         sc = generate(name, seed)

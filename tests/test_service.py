@@ -334,7 +334,7 @@ def test_readiness_is_false_until_loaded(tmp_path: Path) -> None:
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    from sim.launcher import free_port
+    from sim.nodes.launcher import free_port
 
     port = free_port()
     tmp = tmp_path_factory.mktemp("srv")
@@ -344,7 +344,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         "SWARMVLM_PERCEPTION_ADMIN_TOKEN": TOKEN,
     }
     proc = subprocess.Popen(
-        [sys.executable, "-m", "shared.cli", "serve", "--port", str(port)],
+        [sys.executable, "-m", "swarmvlm.cli", "serve", "--port", str(port)],
         env=env,
         stdin=subprocess.DEVNULL,
     )

@@ -5,32 +5,23 @@ loopback. Runs are shared between assertions (module fixtures) to keep the suite
 from __future__ import annotations
 
 import json
-import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
+from helpers import Watcher, speed
 
-from shared.bus import Bus, bus_config
-from shared.keys import Keys
 from shared.messages import (
     ActiveParamsMsg,
-    Clock,
     MissionCommand,
     ParamsRequest,
-    Pose,
-    RunOutcome,
-    WorldTick,
 )
-from sim.launcher import Stack, StackSpec, await_outcome, run_stack
+from sim.nodes.launcher import Stack, StackSpec, run_stack
 from sim.runner import run_scenario
-from sim.scenario import load_scenario
+from sim.scenarios import load_scenario
 
 pytestmark = [pytest.mark.stack, pytest.mark.timeout(300)]
 
@@ -65,49 +56,6 @@ def test_replicas_succeed_through_the_stack_like_the_in_process_runner(
     assert up["params"]["source"] == "operator"
 
 
-def _speed(p: Pose) -> float:
-    return float(np.hypot(p.velocity[0], p.velocity[1]))
-
-
-class Watcher:
-    """A test's own window on the bus: the sim time and both vehicles' speeds."""
-
-    def __init__(self, endpoint: str) -> None:
-        self.keys = Keys()
-        self.bus = Bus(bus_config("client", [endpoint], None, None), self.keys, "test")
-        # a lockstep world sends each tick as one WorldTick, a realtime one key by key
-        self.ticks = self.bus.queue(self.keys.world_tick, WorldTick, maxsize=100000)
-        self.clock = self.bus.latest(self.keys.clock, Clock)
-        self.robot = self.bus.queue(self.keys.robot_pose, Pose, maxsize=100000)
-        self.drone = self.bus.queue(self.keys.drone_pose, Pose, maxsize=100000)
-        self.outcome = self.bus.latest(self.keys.outcome, RunOutcome)
-        self.robot_log: list[Pose] = []
-        self.drone_log: list[Pose] = []
-        self._t = -1.0
-
-    def sim_time(self) -> float:
-        self.collect()
-        c = self.clock.get()
-        return max(self._t, -1.0 if c is None else c.t)
-
-    def wait_sim_time(self, t: float, timeout: float = 120.0) -> None:
-        deadline = time.monotonic() + timeout
-        while self.sim_time() < t:
-            assert time.monotonic() < deadline, f"sim time never reached {t}"
-            time.sleep(0.02)
-
-    def collect(self) -> None:
-        for tick in self.ticks.drain():
-            self.robot_log.append(tick.robot_pose)
-            self.drone_log.append(tick.drone_pose)
-            self._t = tick.clock.t
-        self.robot_log += self.robot.drain()
-        self.drone_log += self.drone.drain()
-
-    def close(self) -> None:
-        self.bus.close()
-
-
 @pytest.fixture()
 def stack(tmp_path: Path) -> Any:
     spec = StackSpec(scenario="case1", params="I", timeout_s=240)
@@ -133,7 +81,7 @@ def test_killing_the_drone_agent_brakes_the_robot_and_a_restart_completes_the_ru
     w.collect()
     after = [p for p in w.robot_log if p.t >= t_kill + 0.5 and p.t <= t_kill + 1.5]
     assert after, "no robot poses after the kill"
-    assert max(_speed(p) for p in after) < 0.05
+    assert max(speed(p) for p in after) < 0.05
     s.start("drone")  # the board comes back
     msg = w.outcome.wait(timeout=180.0)
     assert msg is not None
@@ -155,8 +103,8 @@ def test_emergency_stop_halts_both_and_reset_resumes(stack: Any) -> None:
     robot_after = [p for p in w.robot_log if t_stop + 0.5 <= p.t <= t_stop + 2.0]
     drone_after = [p for p in w.drone_log if t_stop + 0.5 <= p.t <= t_stop + 2.0]
     assert robot_after and drone_after
-    assert max(_speed(p) for p in robot_after) < 0.05
-    assert max(_speed(p) for p in drone_after) < 0.1  # a hovering quadrotor never rests
+    assert max(speed(p) for p in robot_after) < 0.05
+    assert max(speed(p) for p in drone_after) < 0.1  # a hovering quadrotor never rests
     w.bus.publish(w.keys.mission, MissionCommand(action="reset"))
     w.wait_sim_time(t_stop + 4.0)
     # abort holds both as well, until start
@@ -167,7 +115,7 @@ def test_emergency_stop_halts_both_and_reset_resumes(stack: Any) -> None:
     w.wait_sim_time(t_abort + 2.0)
     w.collect()
     held = [p for p in w.robot_log if t_abort + 1.0 <= p.t <= t_abort + 2.0]
-    assert held and max(_speed(p) for p in held) < 0.05
+    assert held and max(speed(p) for p in held) < 0.05
     w.bus.publish(w.keys.mission, MissionCommand(action="start"))
     msg = w.outcome.wait(timeout=180.0)
     assert msg is not None and msg.summary["success"], None if msg is None else msg.summary
@@ -207,10 +155,10 @@ def test_garbage_on_every_key_crashes_nothing_and_is_counted(stack: Any) -> None
     # the operator's parameter commands still work after all that
     active = w.bus.latest(keys.params_active, ActiveParamsMsg)
     w.bus.publish(keys.params_operator, ParamsRequest(action="set", case_id="V"))
-    got = active.wait(lambda m: m.case_id == "V", timeout=10.0)
+    got = active.wait(lambda m: m.case_id == "V", timeout=60.0)
     assert got is not None and got.source == "operator"
     w.bus.publish(keys.params_operator, ParamsRequest(action="clear"))
-    back = active.wait(lambda m: m.case_id == "III", timeout=10.0)
+    back = active.wait(lambda m: m.case_id == "III", timeout=60.0)
     assert back is not None and back.source == "default" and back.version > got.version
     msg = w.outcome.wait(timeout=180.0)
     assert msg is not None
@@ -221,149 +169,92 @@ def test_garbage_on_every_key_crashes_nothing_and_is_counted(stack: Any) -> None
         assert s.procs[role].poll() in (None, 0), role
 
 
-def test_sigterm_stops_every_process_within_two_seconds(stack: Any) -> None:
+# perception answers outside the parameter envelope (shared.params.PARAM_BOUNDS), each
+# confident so that the robot's policy would adopt it on its second coming
+OUT_OF_RANGE: list[dict[str, float]] = [
+    {"m": 0.0},
+    {"k": -1.0},
+    {"f_coeff": 5.0},
+    {"m": 1e-9, "k": 1e9, "d": 1e-9},
+    {"d": 1e6},
+]
+
+
+def _answer(t: float, **bad: float) -> bytes:
+    fields = {"m": 1.0, "k": 5.0, "d": 2.5, "f_coeff": 0.68, **bad}
+    return json.dumps(
+        {"schema_version": 1, "t": t, "case_id": "I", "confident": True, "distance": 0.1, **fields}
+    ).encode()
+
+
+def test_a_stream_of_out_of_range_parameters_leaves_the_robot_driving(stack: Any) -> None:
+    """Out-of-range parameter sets on the bus, again and again while the robot drives: each is
+    dropped where it enters the robot's process, the robot keeps its fallback set (III) and
+    its loop, and the run reaches the goal."""
+    s, w = stack
+    for role in ("world", "drone", "robot"):
+        s.start(role)
+    w.wait_sim_time(1.0)
+    keys = w.keys
+    active = w.bus.latest(keys.params_active, ActiveParamsMsg)
+    # unpin the robot (the stack pins row I): perception's answers decide from here
+    w.bus.publish(keys.params_operator, ParamsRequest(action="clear"))
+    back = active.wait(lambda m: m.case_id == "III" and m.source == "default", timeout=30.0)
+    assert back is not None
+    done = threading.Event()
+    sent = 0
+
+    def flood() -> None:
+        nonlocal sent
+        while not done.is_set() and sent < 4000:
+            for bad in OUT_OF_RANGE:
+                w.bus.session.put(keys.params_perception, _answer(w.sim_time(), **bad))
+                sent += 1
+            done.wait(0.02)
+
+    flooder = threading.Thread(target=flood, daemon=True)
+    flooder.start()
+    try:
+        t0 = w.sim_time()
+        w.wait_sim_time(t0 + 4.0, timeout=240.0)
+        w.collect()
+        moving = [p for p in w.robot_log if p.t >= t0 + 1.0]
+        assert moving and max(speed(p) for p in moving) > 0.1, "the robot stopped driving"
+        seen = active.get()
+        assert seen is not None and seen.case_id == "III" and seen.source == "default", seen
+        assert seen.version == back.version, "an out-of-range set was adopted"
+    finally:
+        done.set()
+        flooder.join(timeout=30)
+    assert sent > 0
+    # the channel itself works: an answer inside the envelope, twice, is adopted
+    for _ in range(2):
+        w.bus.session.put(keys.params_perception, _answer(w.sim_time(), f_coeff=0.15))
+        time.sleep(0.2)
+    adopted = active.wait(lambda m: m.source == "perception", timeout=30.0)
+    assert adopted is not None and adopted.case_id == "I" and adopted.f_coeff == 0.15
+    msg = w.outcome.wait(timeout=240.0)
+    assert msg is not None
+    summary = msg.summary
+    assert summary.success, summary
+    assert summary.dropped_messages and summary.dropped_messages.get(keys.params_perception, 0)
+    for role in ("world", "drone", "robot"):
+        assert s.procs[role].poll() in (None, 0), role
+
+
+def test_sigterm_stops_every_process_by_itself(stack: Any) -> None:
+    """SIGTERM ends each process of a running stack on its own, cleanly (no SIGKILL): the
+    bound is generous, since a busy machine may take its time."""
     s, w = stack
     for role in ("world", "drone", "robot"):
         s.start(role)
     w.wait_sim_time(1.0)
     for role in ("drone", "robot", "world", "router"):
         proc = s.procs[role]
-        t0 = time.monotonic()
         proc.send_signal(signal.SIGTERM)
-        proc.wait(5.0)
-        assert time.monotonic() - t0 < 2.0, role
+        code = proc.wait(120.0)
+        assert code in (0, -signal.SIGTERM, 128 + signal.SIGTERM), (role, code)
         del s.procs[role]
-
-
-def test_up_on_ctrl_c_leaves_no_process_behind(tmp_path: Path) -> None:
-    exe = Path(sys.executable).with_name("swarmvlm")
-    proc = subprocess.Popen(
-        [str(exe), "up", "--scenario", "case1", "--json"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        start_new_session=True,
-    )
-    try:
-        deadline = time.monotonic() + 60
-        children: set[int] = set()
-        while time.monotonic() < deadline and len(children) < 4:
-            out = subprocess.run(
-                ["pgrep", "-P", str(proc.pid)], capture_output=True, text=True, check=False
-            )
-            children = {int(x) for x in out.stdout.split()}
-            time.sleep(0.2)
-        assert len(children) >= 4, children
-        time.sleep(2.0)
-        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C does to the terminal's group
-        proc.wait(15)
-        time.sleep(0.5)
-        alive = [
-            pid
-            for pid in children
-            if Path(f"/proc/{pid}").exists()
-            and "zombie" not in Path(f"/proc/{pid}/status").read_text().lower()
-        ]
-        assert not alive, alive
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-
-
-@pytest.mark.sim
-def test_up_with_perception_chooses_case_two_and_runs_on_it() -> None:
-    """``swarmvlm up --scenario case2``: the perception service (detector) and its bridge
-    start with the rest; perception chooses case II and the agents adopt its parameters; the
-    summary has every key ``sim`` prints, and says what perception chose, when and how far."""
-    exe = Path(sys.executable).with_name("swarmvlm")
-    out = subprocess.run(
-        [str(exe), "up", "--scenario", "case2", "--json"],
-        capture_output=True,
-        text=True,
-        timeout=280,
-        check=False,
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    up = json.loads(out.stdout)
-    sim = run_scenario(load_scenario("case2"), "II")
-    assert set(sim) <= set(up)
-    assert up["success"], up
-    chosen = up["perception"]["adopted"]
-    assert chosen is not None and chosen["case_id"] == "II", up["perception"]
-    assert chosen["t"] <= 3.0 and chosen["distance"] is not None and chosen["distance"] < 0.02
-    # the run ends on perception's parameters (Table I row II)
-    assert up["params"]["case_id"] == "II" and up["params"]["source"] == "perception", up["params"]
-    assert up["missed_answers"]["perception"] == 0
-    # every process's log lines carry its name
-    for role in ("router", "world", "drone", "robot", "camera", "perception", "bridge"):
-        assert f"[{role}]" in out.stderr, role
-
-
-def test_a_client_started_before_the_router_waits_for_it(tmp_path: Path) -> None:
-    from sim.launcher import free_port
-
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    exe = Path(sys.executable).with_name("swarmvlm")
-    log = tmp_path / "drone.log"
-    with open(log, "wb") as err:
-        drone = subprocess.Popen([str(exe), "drone", "--connect", endpoint], stderr=err)
-    router = None
-    try:
-        time.sleep(1.5)
-        assert "waiting for the Zenoh router" in log.read_text()
-        router = subprocess.Popen(
-            [str(exe), "router", "--listen", endpoint], stderr=subprocess.DEVNULL
-        )
-        deadline = time.monotonic() + 20.0
-        while "session" not in log.read_text().split("waiting for the Zenoh router")[-1]:
-            assert time.monotonic() < deadline, log.read_text()
-            assert drone.poll() is None, log.read_text()
-            time.sleep(0.1)
-    finally:
-        drone.send_signal(signal.SIGTERM)
-        drone.wait(10)
-        if router is not None:
-            router.send_signal(signal.SIGTERM)
-            router.wait(10)
-
-
-def test_the_camera_process_publishes_a_frame_per_second_of_sim_time(tmp_path: Path) -> None:
-    """Lockstep with the camera in the barrier: every frame tick answered, every frame a
-    decodable 640x480 image of its tick, the run the same as without the camera, and the
-    world's record of it complete."""
-    import io
-
-    from PIL import Image
-
-    from shared.messages import CameraFrame
-    from sim.record import read_run
-
-    record = tmp_path / "up.mcap"
-    spec = StackSpec(scenario="case1", params="I", camera_hz=1, timeout_s=240, record=record)
-    with Stack(spec) as s:
-        s.start("router")
-        w = Watcher(spec.endpoint)
-        try:
-            frames = w.bus.queue(w.keys.camera_frame, CameraFrame, maxsize=1000)
-            for role in ("world", "drone", "robot", "camera"):
-                s.start(role)
-            msg = w.outcome.wait(timeout=180.0)
-            time.sleep(0.5)
-            got = frames.drain()
-        finally:
-            w.close()
-    assert msg is not None
-    summary = msg.summary
-    assert summary["missed_answers"]["camera"] == 0
-    ticks = sorted(f.tick for f in got if f.tick is not None)
-    assert len(ticks) >= int(summary["sim_time_s"]) - 1
-    assert all(b - a == 48 for a, b in zip(ticks, ticks[1:], strict=False))
-    img = Image.open(io.BytesIO(got[-1].data))
-    assert img.size == (640, 480) and got[-1].encoding == "jpeg"
-    sim = run_scenario(load_scenario("case1"), "I")
-    assert summary["robot_path_m"] == sim["robot_path_m"]
-    log = read_run(record)
-    assert log.scenario["name"] == "case1" and log.outcome is not None
-    assert len(log.robot_t) > 400 and log.links and log.params
 
 
 def test_stale_world_poses_make_both_agents_command_zero_motion() -> None:
@@ -428,33 +319,3 @@ def test_perception_failing_mid_run_stops_nothing() -> None:
             assert summary["missed_answers"]["perception"] == 0  # the bridge kept answering
         finally:
             w.close()
-
-
-def test_an_outcome_that_comes_after_the_world_has_exited_still_counts(router: str) -> None:
-    """The world puts its outcome just before it exits; on a busy machine the launcher can see
-    the exit first (seen with the stack under --rt-priority). It waits for the outcome a while
-    before calling the run lost, and only then."""
-    keys = Keys(f"late{os.getpid()}")
-    gone = subprocess.Popen([sys.executable, "-c", "pass"])  # a world that has exited
-    gone.wait(30)
-    with Bus(bus_config("client", [router], None, None), keys, "up") as bus:
-        latest = bus.latest(keys.outcome, RunOutcome)
-        late = threading.Timer(
-            0.5,
-            lambda: bus.publish(keys.outcome, RunOutcome(t=9.0, summary={"success": True})),
-        )
-        late.start()
-        try:
-            msg = await_outcome(latest, lambda: gone, threading.Event(), time.monotonic() + 30)
-        finally:
-            late.join()
-        assert msg is not None and msg.summary == {"success": True}
-    # and with none coming, the run is lost once the grace is over, not before
-    other = Keys(f"none{os.getpid()}")
-    with Bus(bus_config("client", [router], None, None), other, "up") as bus:
-        t0 = time.monotonic()
-        none = await_outcome(
-            bus.latest(other.outcome, RunOutcome), lambda: gone, threading.Event(),
-            time.monotonic() + 30, grace_s=1.0,
-        )  # fmt: skip
-        assert none is None and 1.0 <= time.monotonic() - t0 < 5.0

@@ -1,4 +1,4 @@
-"""House rules that code review would otherwise have to catch (STYLE.md)."""
+"""House rules that code review would otherwise have to catch."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 # Pure cores: numpy-only maths, never an I/O framework.
 # The agents' and shared modules are pure, all but their bus and command-line adapters.
-ADAPTERS = {"node.py", "bus.py", "cli.py"}
+ADAPTERS = {"node.py"}
 # the service's maths: the scene template, the cases, the confidence rules, motion
 PURE_SERVICE = {
     ROOT / "services" / "vlm_rag" / f"{m}.py" for m in ("scene", "cases", "retrieval", "motion")
@@ -18,9 +18,12 @@ PURE_SERVICE = {
 PURE = [
     *(f for f in sorted((ROOT / "agents").rglob("*.py")) if f.name not in ADAPTERS),
     *(f for f in sorted((ROOT / "shared").glob("*.py")) if f.name not in ADAPTERS),
+    # the bus's configuration and receive holders; its session and lockstep modules are Zenoh's
+    ROOT / "shared" / "bus" / "config.py",
+    ROOT / "shared" / "bus" / "holders.py",
     ROOT / "sim" / "metrics.py",
-    ROOT / "sim" / "flight_controller.py",
-    ROOT / "sim" / "lidar.py",
+    ROOT / "sim" / "physics" / "flight_controller.py",
+    ROOT / "sim" / "physics" / "lidar.py",
     *sorted(PURE_SERVICE),
 ]
 FORBIDDEN = {
@@ -71,12 +74,6 @@ def test_pure_service_modules_import_only_each_other() -> None:
         assert used <= pure, (path.name, used - pure)
 
 
-def test_agent_nodes_import_no_simulator() -> None:
-    """The agents run on boards without PyBullet: their processes use only the bus."""
-    for path in (ROOT / "agents").rglob("*.py"):
-        assert not _imports(path) & {"pybullet", "pybullet_data", "sim", "torch"}, path
-
-
 def test_agent_processes_import_no_simulator() -> None:
     """The agents run on boards without PyBullet: their processes use only the bus."""
     for path in (ROOT / "agents").rglob("*.py"):
@@ -89,6 +86,8 @@ def test_no_production_code_imports_tests() -> None:
         *(ROOT / "agents").rglob("*.py"),
         *(ROOT / "shared").rglob("*.py"),
         *(ROOT / "services").rglob("*.py"),
+        *(ROOT / "evaluation").rglob("*.py"),
+        *(ROOT / "swarmvlm").rglob("*.py"),
     ]:
         assert "tests" not in _imports(path), path
 
@@ -96,7 +95,7 @@ def test_no_production_code_imports_tests() -> None:
 def test_cli_imports_heavy_modules_lazily() -> None:
     """``swarmvlm drone --help`` must work where only the agents' extra is installed."""
     code = (
-        "import sys, shared.cli; heavy = {'pybullet', 'matplotlib', 'mcap', 'torch'}; "
+        "import sys, swarmvlm.cli; heavy = {'pybullet', 'matplotlib', 'mcap', 'torch'}; "
         "print(sorted(heavy & set(sys.modules)))"
     )
     out = subprocess.run(
@@ -111,3 +110,25 @@ def test_ruff_is_clean() -> None:
         [str(ruff), "check", "--quiet", str(ROOT)], capture_output=True, text=True, check=False
     )
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+# Files over the limit, each with the one sentence that says why it is one job.
+LONG_FILES: dict[str, str] = {
+    "sim/physics/appearance.py": "the look of a rendered scene (colours, textures, light, "
+    "distractors) drawn from one seed and applied to the world's bodies.",
+}
+MAX_LINES = 500
+
+
+def test_no_source_file_is_over_the_limit_without_a_reason() -> None:
+    """A file over about 500 lines usually holds two jobs; the few that do not say why."""
+    rooms = ("shared", "agents", "sim", "services", "evaluation", "swarmvlm", "bench", "tests")
+    long = {
+        str(path.relative_to(ROOT)): n
+        for room in rooms
+        for path in (ROOT / room).rglob("*.py")
+        if (n := len(path.read_text().splitlines())) > MAX_LINES
+    }
+    unexplained = {f: n for f, n in long.items() if f not in LONG_FILES}
+    assert not unexplained, unexplained
+    assert set(LONG_FILES) <= set(long), "an exception that is no longer needed"

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import shared.bus
+import shared.bus.lockstep
+import shared.bus.session
 from agents.drone.agent import DroneAgent
 from agents.drone.node import DroneNode, DroneNodeConfig
 from agents.robot.agent import RobotAgent
@@ -22,7 +23,7 @@ from shared import trace
 from shared.bus import Bus, BusConfig
 from shared.keys import Keys
 from shared.messages import Pose
-from sim.scenario import load_scenario
+from sim.scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -71,7 +72,8 @@ def tracing(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     (the bus reads it at import); nothing is written at exit once the test has ended."""
     monkeypatch.setattr(trace, "_DIR", str(tmp_path))
     monkeypatch.setattr(trace, "_EVENTS", [])
-    monkeypatch.setattr(shared.bus, "_TRACE", True)
+    monkeypatch.setattr(shared.bus.session, "_TRACE", True)
+    monkeypatch.setattr(shared.bus.lockstep, "_TRACE", True)
 
 
 def _marks(names: tuple[str, ...]) -> list[str]:
@@ -85,7 +87,7 @@ def _pose(x: float) -> Pose:
 def test_each_agent_marks_its_control_law_between_the_tick_and_its_answer(
     router: str, tracing: None
 ) -> None:
-    """--trace splits an agent's control period at these marks: the control law runs between
+    """A trace splits an agent's control period at these marks: the control law runs between
     ``control in`` and ``control out``, and the answer is put after it."""
     sc = load_scenario("case1")
     goal = np.array([sc.goal.x, sc.goal.y])

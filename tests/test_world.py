@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from shared.camera_model import CameraCalibration
-from sim.scenario import load_scenario, parse_scenario
-from sim.world import LidarConfig, World, WorldConfig
+from sim.physics.world import LidarConfig, World, WorldConfig
+from sim.scenarios import load_scenario, parse_scenario
 
 pytestmark = pytest.mark.sim
 

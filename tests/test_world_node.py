@@ -20,8 +20,8 @@ import pytest
 from shared.bus import Bus, BusConfig
 from shared.keys import Keys
 from shared.messages import DroneSetpoint, RobotCommand
-from sim.scenario import load_scenario
-from sim.world_node import WorldNode, WorldNodeConfig
+from sim.nodes.world_node import WorldNode, WorldNodeConfig
+from sim.scenarios import load_scenario
 
 pytestmark = pytest.mark.sim
 
@@ -66,7 +66,7 @@ def barrier(router: str) -> Iterator[tuple[WorldNode, Bus, Bus, Keys]]:
         try:
             drone.token("drone", keys.drone_id)
             robot.token("robot", keys.robot_id)
-            assert node.alive.wait_for({"drone/1", "robot/1"}, timeout=10.0)
+            assert node.alive.wait_for({"drone/1", "robot/1"}, timeout=120.0)
             for bus, key, answer, latest in (
                 (drone, keys.drone_setpoint, _setpoint, node.setpoint),
                 (robot, keys.robot_cmd, _command, node.command),

@@ -1,6 +1,6 @@
 """The drone's planner: an Artificial Potential Field over the tall obstacles (eq. 1).
 
-Paper eq. 1, read as a velocity field (CONTRACTS.md, "The control laws")::
+Paper eq. 1, read as a velocity field (docs/DESIGN.md, "Control laws")::
 
     F_total = F_att + sum_i F_rep,i
     F_att   = k_att * d_g                                   toward the goal

@@ -171,7 +171,7 @@ class DroneNode:
             and self.alive.is_alive("robot", self.keys.robot_id)
             and not self._is_stale(robot.t, t, self.robot_pose.age())
         )
-        trace.mark("control in")  # for bench/bus_latency.py --trace; a no-op unless tracing
+        trace.mark("control in")  # for shared.trace; a no-op unless tracing
         if self.estop:
             plan, reason = self._hold(pose, "emergency stop")
         elif self.aborted:

@@ -5,7 +5,7 @@ drone's ground track obeys a mass-spring-damper::
 
     m * ddx'' + d * ddx' + k * (ddx - delta) = F_ext(t),   F_ext(t) = -c_link * v_d(t)
 
-and the robot's reference point is ``x_ref = p_d + ddx`` (CONTRACTS.md, "The control
+and the robot's reference point is ``x_ref = p_d + ddx`` (docs/DESIGN.md, "Control
 laws"). ``delta`` is the sum of the obstacle deflections (eq. 3); it enters through
 the spring, so links come and go as smoothly as m, k and d allow.
 
@@ -17,7 +17,7 @@ Discretisation: exact zero-order hold. With the state ``s = (ddx, ddx')`` and
 ``s+ = Phi s + Gamma u`` with ``Phi = expm(A dt)`` and ``Gamma = A^-1 (Phi - I) B``
 for the input ``u = F_ext + k delta`` held over the step. The state therefore
 accumulates exactly as the continuous system does; there is no reset per step
-(the pitfall of earlier public code, see CASES.md), and changing m, k, d only
+(a known pitfall of earlier public code of this family), and changing m, k, d only
 recomputes ``Phi`` and ``Gamma``: the state carries over unchanged.
 """
 

@@ -123,6 +123,8 @@ class RobotNode:
         self.requests = bus.queue(keys.params_operator, ParamsRequest)
         self.perceived = bus.queue(keys.params_perception, PerceptionParams)
         self.policy = ParamsPolicy(cfg.fallback, cfg.pinned)
+        # perception answers refused by the parameter envelope (the set in use is kept)
+        self.refused_params = 0
         self.agent: RobotAgent | None = None
         self.estop = False
         self.aborted = False
@@ -179,8 +181,14 @@ class RobotNode:
             except ValueError as exc:
                 logger.warning("params request refused: %s", exc)
         for ans in self.perceived.drain():
-            params = ImpedanceParams(ans.m, ans.k, ans.d, ans.f_coeff)
-            self.policy.perception(ans.case_id, ans.confident, params)
+            # the message was checked against the parameter envelope on receipt; a set that
+            # still fails it is refused here, counted, and the robot keeps the set it has
+            try:
+                params = ImpedanceParams(ans.m, ans.k, ans.d, ans.f_coeff)
+                self.policy.perception(ans.case_id, ans.confident, params)
+            except ValueError as exc:
+                self.refused_params += 1
+                logger.warning("perception answer refused: %s", exc)
         active = self.policy.active
         if active is not self.agent.active and active != self.agent.active:
             self.agent.set_params(active)
@@ -249,7 +257,7 @@ class RobotNode:
         plan_stale = plan is None or self._is_stale(
             plan.t, t, None if tick is not None else self.plans_age()
         )
-        trace.mark("control in")  # for bench/bus_latency.py --trace; a no-op unless tracing
+        trace.mark("control in")  # for shared.trace; a no-op unless tracing
         if self.estop:
             cmd, mode = self.agent.brake(t, pos, stop_now=True), "estop"
         elif world_stale or drone is None:

@@ -3,7 +3,7 @@
 The drone flies over short obstacles, so the robot handles them alone. Its lidar
 returns are grouped into obstacles (a centre and a radius ``r_o`` each); tracked
 obstacles that are in the tall-obstacle map, or are walls, form no links. For the
-others (CONTRACTS.md, "The robot's obstacle links")::
+others (docs/DESIGN.md, "Control laws")::
 
     r_imp    = r_o + half_width + margin                       influence radius [m]
     t_s      = 8 m / d                                         link settling time [s]

@@ -1,4 +1,4 @@
-"""Which impedance parameters are in use (CONTRACTS.md, "Parameters in use").
+"""Which impedance parameters are in use (docs/DESIGN.md, "Parameters").
 
 The robot agent owns this decision and publishes the result; the drone follows it.
 

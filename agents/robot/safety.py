@@ -1,7 +1,7 @@
 """The safety layer under the method, and stuck detection.
 
 Whatever the parameters, the robot keeps at least ``min_clearance`` (0.05 m) between its
-footprint and every sensed obstacle point (CONTRACTS.md, "A safety layer"). It rolls the
+footprint and every sensed obstacle point (docs/DESIGN.md, "Control laws"). It rolls the
 commanded unicycle motion ``(v, omega)`` forward over ``horizon_s`` (0.5 s) and acts
 only when the predicted clearance falls below ``min_clearance`` and below the clearance
 it has now (so backing away from something is never blocked). It then tries, in order,

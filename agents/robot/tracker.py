@@ -1,7 +1,7 @@
 """Reference tracking for the differential-drive robot.
 
 The robot follows its reference point ``x_ref`` (from the impedance link) with a
-PID on distance and one on heading (CONTRACTS.md):
+PID on distance and one on heading (docs/DESIGN.md, "Control laws"):
 
     x_aim   = x_ref + t_look * v_lead                              look-ahead point
     e_theta = wrap(atan2(x_aim - p) - yaw)

@@ -5,7 +5,7 @@
 It keeps the recent camera frames, and every ``period_s`` (sim time in lockstep, wall time in
 realtime) sends the service two of them, the newest and one at least ``min_gap_s`` older, so
 moving obstacles can be told from static ones. Each answer is published as
-``PerceptionParams``; the robot agent adopts it by the contracts' rules (twice the same
+``PerceptionParams``; the robot agent adopts it by the rules of ``docs/DESIGN.md`` (twice the same
 confident case in a row). If the service is down or slow, nothing is published, the agents keep
 the parameters they have, and the bridge retries with exponential backoff: perception failing
 never stops anything moving.

@@ -34,6 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from services.vlm_rag.scene import DESCRIPTION_VERSION, Scene, count_word, describe_counts
 from shared.files import atomic_write
+from shared.messages import bounded
 from shared.params import TABLE_I
 
 CASE_ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
@@ -51,18 +52,19 @@ class CaseError(ValueError):
 
 
 class Params(BaseModel):
-    """Impedance parameters (paper Table I)."""
+    """Impedance parameters (paper Table I), inside the one envelope every process uses
+    (``shared.params.PARAM_BOUNDS``)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     # virtual mass [kg]
-    m: float = Field(gt=0.0, le=50.0)
+    m: float = bounded("m")
     # virtual stiffness [N/m]
-    k: float = Field(gt=0.0, le=500.0)
+    k: float = bounded("k")
     # virtual damping [N*s/m]
-    d: float = Field(gt=0.0, le=500.0)
+    d: float = bounded("d")
     # impedance (deflection) force coefficient F [-]
-    f_coeff: float = Field(ge=0.0, le=2.0)
+    f_coeff: float = bounded("f_coeff")
 
 
 class Layout(BaseModel):
@@ -104,7 +106,7 @@ class Layout(BaseModel):
 
     def combinations(self) -> list[tuple[int, int, int]]:
         """Every ``(tall, short, moving)`` this layout spells out, for its descriptions. In a
-        layout with motion the movers are short obstacles (CASES.md: racks stand still), so
+        layout with motion the movers are short obstacles (docs/DESIGN.md: racks stand still), so
         1 to ``short`` of them move."""
         out = []
         for t in range(self.tall[0], self.tall[1] + 1):
@@ -303,7 +305,7 @@ def default_cases_path() -> Path:
     return Path(__file__).resolve().parent / "data" / "cases.json"
 
 
-# The layouts of CASES.md (IV-VI are this project's reading), with a title and where each
+# The layouts of docs/DESIGN.md (IV-VI are this project's reading), with a title and where each
 # layout comes from; the parameters are the project's one Table I (shared/params.py)
 LAYOUTS: dict[str, tuple[str, Layout, Literal["paper", "project"]]] = {
     "I": ("one tall and one short obstacle", Layout(tall=(1, 1), short=(1, 1)), "paper"),

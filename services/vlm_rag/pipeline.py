@@ -18,7 +18,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from services.vlm_rag.backends.base import FrameU8, PerceptionBackend, check_frames, make_backend
+from services.vlm_rag.backends.base import FrameU8, PerceptionBackend, check_frames
+from services.vlm_rag.backends.registry import make_backend
 from services.vlm_rag.cases import CaseDatabase, Params
 from services.vlm_rag.embedder import Embedder
 from services.vlm_rag.index import CaseIndex

@@ -5,7 +5,7 @@
     describe(scene)   # 'warehouse floor seen from above. tall obstacles: one. ...'
 
 Every backend (the detector, a VLM, a remote VLM server) first builds a :class:`Scene`, the
-structure of ``../shared/CONTRACTS.md`` (``tall``, ``short``, ``moving``, ``obstacles``), and
+structure ``docs/DESIGN.md`` names (``tall``, ``short``, ``moving``, ``obstacles``), and
 only then is it rendered into words by :func:`describe`. The stored case descriptions use the same
 template, so the embedding search compares like with like: free-form sentences of different
 cases sit close together in MiniLM's space, template sentences that differ in one count do not.
@@ -16,7 +16,7 @@ The template (the only one; ``DESCRIPTION_VERSION`` names it in the case databas
     moving obstacles: <n>.
 
 with each count a word ("none", "one", ... "ten", then digits). ``moving: null`` (one frame,
-motion unknown) is rendered as none moving, as the contracts say.
+motion unknown) is rendered as none moving, as ``docs/DESIGN.md`` says.
 
 This module is pure (pydantic and the standard library): the service, the bridge and the
 evaluation all import it.

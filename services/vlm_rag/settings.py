@@ -26,7 +26,7 @@ ENV_PREFIX = "SWARMVLM_PERCEPTION_"
 
 
 class Calibration(BaseModel):
-    """The camera's intrinsics and pose (CONTRACTS.md "The camera"); the default is the
+    """The camera's intrinsics and pose (docs/DESIGN.md, the camera); the default is the
     simulator's camera."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)

@@ -1,6 +1,6 @@
-"""The one interface every scene backend implements, and the factory that builds them.
+"""The one interface every scene backend implements, and the types the backends share.
 
-    backend = make_backend("detector", settings)
+    backend = make_backend("detector", calibration, options)   # backends/registry.py
     backend.load()                              # heavy: weights, model, client
     scene = backend.describe([frame_rgb])       # frames (H, W, 3) uint8, oldest first
 
@@ -8,6 +8,9 @@ A backend turns one or more top-down frames of the same view, in time order, int
 :class:`~services.vlm_rag.scene.Scene`. With one frame, ``moving`` is None (motion unknown);
 with two or more, each obstacle says whether it moved. Backends never embed or retrieve: the
 service renders the scene with :func:`~services.vlm_rag.scene.describe` and searches the index.
+
+This module imports no backend: the table of backends by name, and the functions that build
+them, are in :mod:`services.vlm_rag.backends.registry`.
 """
 
 from __future__ import annotations
@@ -46,44 +49,8 @@ class PerceptionBackend(Protocol):
         """Release what ``load`` took."""
 
 
+# builds a backend from the camera calibration and its options (backend-specific settings)
 BackendFactory = Callable[[CameraCalibration, dict[str, object]], PerceptionBackend]
-_FACTORIES: dict[str, BackendFactory] = {}
-
-
-def register_backend(name: str, factory: BackendFactory) -> None:
-    """Make ``name`` buildable by :func:`make_backend`."""
-    _FACTORIES[name] = factory
-
-
-def backend_names() -> list[str]:
-    _load_builtin()
-    return sorted(_FACTORIES)
-
-
-def make_backend(
-    name: str, calibration: CameraCalibration, options: dict[str, object] | None = None
-) -> PerceptionBackend:
-    """The backend called ``name``, built from the camera calibration and its options
-    (backend-specific settings such as a model directory or a server URL)."""
-    _load_builtin()
-    try:
-        factory = _FACTORIES[name]
-    except KeyError:
-        raise ValueError(
-            f"unknown perception backend {name!r}; choose one of {', '.join(sorted(_FACTORIES))}"
-        ) from None
-    return factory(calibration, dict(options or {}))
-
-
-def _load_builtin() -> None:
-    """Register the built-in backends (their modules import torch or httpx lazily)."""
-    if _FACTORIES:
-        return
-    from services.vlm_rag.backends import detector, openai_compat, vlm
-
-    register_backend("detector", detector.build)
-    register_backend("vlm", vlm.build)
-    register_backend("openai", openai_compat.build)
 
 
 def check_frames(frames: Sequence[FrameU8]) -> None:

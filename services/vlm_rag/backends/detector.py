@@ -113,8 +113,7 @@ class DetectorBackend:
         """The obstacles in one (480, 640, 3) uint8 frame, ``moving`` None."""
         import torch
 
-        from services.vlm_rag.detector.data import downsample
-        from services.vlm_rag.detector.model import decode, predict
+        from services.vlm_rag.detector.model import decode, downsample, predict
 
         if self._net is None:
             self.load()

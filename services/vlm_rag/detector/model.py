@@ -4,7 +4,7 @@
     out = net(torch.zeros(1, 3, 240, 320))      # (1, 5, 60, 80)
     dets = decode(out[0], score_threshold=0.4)  # [Detection(kind, score, u, v, height_m), ...]
 
-Input: a frame averaged 2x2 to 320x240 (``data.downsample``), RGB scaled to [0, 1]; the net
+Input: a frame averaged 2x2 to 320x240 (``downsample``), RGB scaled to [0, 1]; the net
 appends two CoordConv channels (x and y in [-1, 1]) itself, so it knows where in the image it
 looks (the parallax of a tall obstacle grows with its distance from the image centre).
 
@@ -28,9 +28,12 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
+from numpy.typing import NDArray
 from torch import nn
 
 logger = logging.getLogger(__name__)
@@ -173,3 +176,20 @@ def decode(
 
 def count_parameters(net: nn.Module) -> int:
     return sum(p.numel() for p in net.parameters())
+
+
+def downsample(frame: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """A (H, W, 3) uint8 frame averaged over 2x2 blocks into (H/2, W/2, 3) uint8 (rounded)."""
+    f = frame.astype(np.uint16)
+    s = f[0::2, 0::2] + f[1::2, 0::2] + f[0::2, 1::2] + f[1::2, 1::2]
+    out: NDArray[np.uint8] = ((s + 2) >> 2).astype(np.uint8)
+    return out
+
+
+def load_net(path: Path | str) -> tuple[DetectorNet, dict[str, object]]:
+    """The network stored at ``path`` (eval mode) and its metadata."""
+    blob = torch.load(path, map_location="cpu", weights_only=True)
+    net = DetectorNet()
+    net.load_state_dict(blob["state_dict"])
+    net.eval()
+    return net, dict(blob.get("meta", {}))

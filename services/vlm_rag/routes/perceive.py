@@ -1,0 +1,111 @@
+"""``POST /v1/perceive``: one or more top-down frames in, the case and its parameters out.
+
+The frames come as the multipart file field ``image`` (repeated for several frames, oldest
+first) or as the raw body (``image/png`` or ``image/jpeg``). Each must have the calibrated
+camera's size. Decoding and the pipeline run on the thread pool; the answer carries the time of
+each stage (decode, model, embed, search, total), which the stage histogram also records.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from fastapi import APIRouter, Request
+from fastapi.concurrency import run_in_threadpool
+
+from services.vlm_rag.backends.base import BackendError
+from services.vlm_rag.deps import MetricsDep, PerceiverDep, SettingsDep, frames_from_request
+from services.vlm_rag.errors import ApiError
+from services.vlm_rag.images import ImageError, decode_image
+from services.vlm_rag.pipeline import Perception
+from services.vlm_rag.schemas import PerceiveResponse
+
+router = APIRouter(tags=["perception"])
+
+# the request body: the route reads it itself (multipart or raw), so it is declared here
+_REQUEST_BODY: dict[str, Any] = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "required": ["image"],
+                    "properties": {
+                        "image": {
+                            "type": "array",
+                            "items": {"type": "string", "format": "binary"},
+                            "description": "frames of the same view, oldest first",
+                        }
+                    },
+                }
+            },
+            "image/png": {"schema": {"type": "string", "format": "binary"}},
+            "image/jpeg": {"schema": {"type": "string", "format": "binary"}},
+        },
+    }
+}
+
+
+def answer_of(p: Perception, decode_ms: float, total_ms: float) -> PerceiveResponse:
+    """The response body of a perception, with the decode and total times added."""
+    d = p.decision
+    return PerceiveResponse(
+        case_id=p.case_id,
+        params=p.params,
+        description=p.description,
+        scene=p.scene,
+        distance=d.distance,
+        confident=d.confident,
+        fallback=d.fallback,
+        nearest_case_id=d.nearest_case_id,
+        reason=d.reason,
+        backend=p.backend,
+        frames=p.frames,
+        timings_ms={
+            "decode": round(decode_ms, 3),
+            **{k: round(v, 3) for k, v in p.timings_ms.items()},
+            "total": round(total_ms, 3),
+        },
+    )
+
+
+@router.post("/v1/perceive", response_model=PerceiveResponse, openapi_extra=_REQUEST_BODY)
+async def perceive_route(
+    request: Request, perceiver: PerceiverDep, settings: SettingsDep, metrics: MetricsDep
+) -> PerceiveResponse:
+    """The case and impedance parameters for one or more top-down frames."""
+    t0 = time.perf_counter()
+    parts = await frames_from_request(request, settings)
+
+    def work() -> PerceiveResponse:
+        cam = settings.calibration
+        frames = []
+        for i, (data, kind) in enumerate(parts):
+            frame = decode_image(data, kind, settings.max_pixels, f"image {i}")
+            if frame.shape[:2] != (cam.height, cam.width):
+                raise ApiError(
+                    422,
+                    "wrong_image_size",
+                    f"image {i} is {frame.shape[1]}x{frame.shape[0]}, the calibrated "
+                    f"camera gives {cam.width}x{cam.height}",
+                )
+            frames.append(frame)
+        t1 = time.perf_counter()
+        result = perceiver.perceive(frames)
+        total = (time.perf_counter() - t0) * 1e3
+        answer = answer_of(result, (t1 - t0) * 1e3, total)
+        for stage, ms in answer.timings_ms.items():
+            metrics.stage.labels(stage, result.backend).observe(ms / 1e3)
+        metrics.cases.labels(result.case_id, str(result.confident).lower(), result.backend).inc()
+        return answer
+
+    try:
+        return await run_in_threadpool(work)
+    except ImageError as exc:
+        raise ApiError(exc.status, exc.code, str(exc)) from None
+    except BackendError as exc:
+        raise ApiError(502, "backend_failed", str(exc)) from None
+    except ValueError as exc:
+        raise ApiError(422, "unusable_frames", str(exc)) from None

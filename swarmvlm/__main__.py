@@ -1,0 +1,5 @@
+"""``python -m swarmvlm``: the command line."""
+
+from swarmvlm.cli import main
+
+main()

@@ -1,0 +1,5 @@
+"""``python -m swarmvlm.cli``: the command line, as the stack's launcher starts its processes."""
+
+from swarmvlm.cli import main
+
+main()
