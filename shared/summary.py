@@ -81,6 +81,10 @@ class RunSummary(BaseModel):
     perception: dict[str, Any] | None = None
     # wall-clock time of the whole stack, start to stop [s]
     stack_wall_time_s: float | None = None
+    # processes of the stack that exited during the run, by role, with their exit status
+    failed_processes: dict[str, int] | None = None
+    # how many times the launcher lost the Zenoh router during the run
+    router_losses: int | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The summary as a plain JSON-ready dict, with only the fields this run set."""

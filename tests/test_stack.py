@@ -5,7 +5,10 @@ loopback. Runs are shared between assertions (module fixtures) to keep the suite
 from __future__ import annotations
 
 import json
+import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -319,3 +322,75 @@ def test_perception_failing_mid_run_stops_nothing() -> None:
             assert summary["missed_answers"]["perception"] == 0  # the bridge kept answering
         finally:
             w.close()
+
+
+def _wait_for_line(path: Path, text: str, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not (path.exists() and text in path.read_text(errors="replace")):
+        assert time.monotonic() < deadline, f"{path.name} never said {text!r}"
+        time.sleep(0.1)
+
+
+def test_losing_the_router_is_said_once_and_so_is_its_return(tmp_path: Path) -> None:
+    """Kill the router mid-run: every process says it lost the router (the lockstep world
+    that it is paused), once; start the router again on the same endpoint: each says it is
+    back, once, and the run goes on to the goal."""
+    spec = StackSpec(scenario="case1", params="I", timeout_s=240, log_dir=tmp_path)
+    with Stack(spec) as s:
+        s.start("router")
+        w = Watcher(spec.endpoint)
+        try:
+            for role in ("world", "drone", "robot"):
+                s.start(role)
+            w.wait_sim_time(1.0)
+            s.kill("router")
+            for role in ("world", "drone", "robot"):
+                _wait_for_line(tmp_path / f"{role}.log", "lost the Zenoh router")
+            _wait_for_line(tmp_path / "world.log", "lockstep paused")
+            s.start("router")
+            for role in ("world", "drone", "robot"):
+                _wait_for_line(tmp_path / f"{role}.log", "reconnected to the Zenoh router")
+            msg = w.outcome.wait(timeout=240.0)
+            assert msg is not None and msg.summary.success, msg
+            for role in ("world", "drone", "robot"):
+                text = (tmp_path / f"{role}.log").read_text(errors="replace")
+                assert text.count("lost the Zenoh router") == 1, role
+                assert text.count("reconnected to the Zenoh router") == 1, role
+        finally:
+            w.close()
+
+
+def test_up_names_a_process_that_died_and_exits_non_zero() -> None:
+    """A robot agent killed during ``swarmvlm up``: up says which process exited and with
+    what status, puts it in the summary, and exits with status 1."""
+    exe = Path(sys.executable).with_name("swarmvlm")
+    proc = subprocess.Popen(
+        [str(exe), "up", "--scenario", "case1", "--perception", "off", "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 240
+        robot = None
+        while robot is None and time.monotonic() < deadline:
+            out = subprocess.run(
+                ["pgrep", "-P", str(proc.pid), "-f", "swarmvlm.cli robot"],
+                capture_output=True,
+                text=True,
+                check=False,
+            )
+            pids = [int(x) for x in out.stdout.split()]
+            robot = pids[0] if pids else None
+            time.sleep(0.2)
+        assert robot is not None, "no robot process"
+        time.sleep(3.0)
+        os.kill(robot, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, stderr[-2000:]
+    assert f"error: robot exited during the run with status {-signal.SIGKILL}" in stderr
+    summary = json.loads(stdout)
+    assert summary["failed_processes"] == {"robot": -signal.SIGKILL}

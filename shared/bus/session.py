@@ -48,6 +48,7 @@ from shared import trace
 from shared.bus.config import DEFAULT_CONNECT, DEFAULT_ROUTER_LISTEN, BusConfig
 from shared.bus.holders import AliveSet, Latest, MessageQueue
 from shared.bus.lockstep import DirectChannel, WorldInputs
+from shared.bus.watch import RouterWatch
 from shared.keys import Keys
 from shared.messages import Decoder, encode
 
@@ -165,6 +166,10 @@ class Bus:
         self._errors = _ErrorLog(CALLBACK_ERROR_PERIOD_S)
         self._closed = False
         self._session = open_session(cfg, name)
+        # a client says when it loses its router and when it has it back
+        self.router: RouterWatch | None = (
+            RouterWatch(self._session, name) if cfg.mode == "client" else None
+        )
 
     @property
     def session(self) -> zenoh.Session:
@@ -303,6 +308,8 @@ class Bus:
             entities: list[Any] = [*self._publishers.values(), *self._declared]
             self._publishers.clear()
             self._declared.clear()
+        if self.router is not None:
+            self.router.close()
         # outside the lock: a callback in flight may still publish (and then gets BusError)
         for entity in reversed(entities):
             try:

@@ -199,6 +199,15 @@ class Stack:
     def perception_url(self) -> str:
         return f"http://127.0.0.1:{self.spec.perception_port}"
 
+    def exited(self, but: tuple[str, ...] = ("world",)) -> dict[str, int]:
+        """The processes (other than ``but``) that have exited, by role, with their status."""
+        out = {}
+        for role, proc in self.procs.items():
+            code = proc.poll()
+            if code is not None and role not in but:
+                out[role] = code
+        return out
+
     def start_all(self) -> None:
         self.start("router")
         if self.spec.perception:
@@ -259,12 +268,37 @@ def run_stack(spec: StackSpec, stop: threading.Event | None = None) -> RunSummar
         with Bus(bus_config("client", [spec.endpoint], None, None), keys, "up") as bus:
             outcome = bus.latest(keys.outcome, RunOutcome)
             deadline = time.monotonic() + spec.timeout_s
-            msg = await_outcome(outcome, lambda: stack.procs.get("world"), stop, deadline)
+            deaths = DeathWatch(stack)
+            msg = await_outcome(
+                outcome, lambda: stack.procs.get("world"), stop, deadline, on_poll=deaths.check
+            )
+            deaths.check()
             if msg is None:
                 return None
             summary = msg.summary.model_copy()
             summary.stack_wall_time_s = round(time.perf_counter() - wall0, 3)
+            summary.failed_processes = dict(deaths.seen)
+            summary.router_losses = bus.router.losses if bus.router is not None else 0
             return summary
+
+
+class DeathWatch:
+    """The stack's processes that exit while the run goes on, each logged once as it is seen
+    (the world exits at the end by design and is not counted)."""
+
+    def __init__(self, stack: Stack) -> None:
+        self.stack = stack
+        self.seen: dict[str, int] = {}
+
+    def check(self) -> None:
+        for role, code in self.stack.exited().items():
+            if role not in self.seen:
+                self.seen[role] = code
+                logger.error(
+                    "%s exited during the run with status %d; the run goes on without it",
+                    role,
+                    code,
+                )
 
 
 # how long the outcome may still take to arrive once the world has exited [s]: the world puts
@@ -279,14 +313,17 @@ def await_outcome(
     stop: threading.Event,
     deadline: float,
     grace_s: float = OUTCOME_GRACE_S,
+    on_poll: Callable[[], None] | None = None,
 ) -> RunOutcome | None:
     """The run's outcome from ``outcome``, or None with the reason logged: ``stop`` set,
     ``deadline`` (``time.monotonic()``) passed, or the world process (``world()``) gone and no
-    outcome within ``grace_s`` after."""
+    outcome within ``grace_s`` after. ``on_poll`` is called on every turn of the wait."""
     while not stop.is_set() and time.monotonic() < deadline:
         msg = outcome.wait(timeout=0.2)
         if msg is not None:
             return msg
+        if on_poll is not None:
+            on_poll()
         proc = world()
         if proc is not None and proc.poll() is not None:
             msg = outcome.wait(timeout=grace_s)

@@ -104,6 +104,8 @@ class WorldNode:
         self.params = bus.latest(keys.params_active, ActiveParamsMsg)
         self.perception_ack = bus.latest(keys.perception_ack, Ack, direct=direct)
         self.perceived = bus.queue(keys.params_perception, PerceptionParams)
+        if bus.router is not None:
+            bus.router.on_change(self._router_changed)
         # what perception answered, and when the robot adopted a perceived case
         self._perception: dict[str, Any] = {"answers": 0, "last": None, "adopted": None}
         bus.token("world")
@@ -414,6 +416,16 @@ class WorldNode:
         summary.dropped_messages = drop_counts()
         summary.perception = self._perception
         return summary
+
+    def _router_changed(self, connected: bool) -> None:
+        """Say what a lost router means for the run: in lockstep the world waits for answers
+        that cannot come, so the run is paused until the router is back."""
+        if self.cfg.timing != "lockstep":
+            return
+        if connected:
+            logger.warning("lockstep resumes: the router is back")
+        else:
+            logger.error("lockstep paused: no router, so no agent can answer until it returns")
 
     def _note_perception(self, t: float) -> None:
         """Keep what perception said, and when the robot first ran on a perceived case."""

@@ -317,4 +317,10 @@ def print_summary(summary: Any) -> None:
             else "no case adopted"
         )
         lines.append(f"perception      {perception['answers']} answers; {chose}")
+    failed = s.get("failed_processes")
+    if failed:
+        died = ", ".join(f"{role} (status {code})" for role, code in failed.items())
+        lines.append(f"exited early    {died}")
+    if s.get("router_losses"):
+        lines.append(f"router          lost {s['router_losses']} time(s) during the run")
     typer.echo("\n".join(lines))

@@ -237,3 +237,7 @@ def up(
         typer.echo(json.dumps(summary.as_dict()))
     else:
         print_summary(summary)
+    if summary.failed_processes:
+        for role, code in summary.failed_processes.items():
+            typer.echo(f"error: {role} exited during the run with status {code}", err=True)
+        raise typer.Exit(code=1)
