@@ -394,3 +394,39 @@ def test_up_names_a_process_that_died_and_exits_non_zero() -> None:
     assert f"error: robot exited during the run with status {-signal.SIGKILL}" in stderr
     summary = json.loads(stdout)
     assert summary["failed_processes"] == {"robot": -signal.SIGKILL}
+
+
+# the promise: a robot whose drone board freezes or dies is still within this [s]
+STOP_WITHIN_S = 0.5
+
+
+def test_a_frozen_drone_board_stops_the_robot_within_half_a_second() -> None:
+    """Realtime: freeze the drone agent's process (SIGSTOP) while the robot drives. Its token
+    stays (the connection is open), so only the plan's age tells; the robot is below
+    0.05 m/s within 0.5 s of the freeze, measured in the world's own time."""
+    spec = StackSpec(scenario="case1", params="I", timing="realtime", timeout_s=240)
+    with Stack(spec) as s:
+        s.start("router")
+        w = Watcher(spec.endpoint)
+        try:
+            for role in ("world", "drone", "robot"):
+                s.start(role)
+            deadline = time.monotonic() + 120.0
+            while True:  # wait until the robot is under way
+                w.collect()
+                if w.robot_log and speed(w.robot_log[-1]) > 0.3:
+                    break
+                assert time.monotonic() < deadline, "the robot never got under way"
+                time.sleep(0.02)
+            drone = s.procs["drone"]
+            drone.send_signal(signal.SIGSTOP)
+            t_freeze = w.sim_time()
+            w.wait_sim_time(t_freeze + 2.0, timeout=60.0)
+            drone.send_signal(signal.SIGCONT)
+            w.collect()
+        finally:
+            w.close()
+    after = [p for p in w.robot_log if p.t >= t_freeze]
+    stopped = [p.t for p in after if speed(p) < 0.05]
+    assert stopped, "the robot never stopped"
+    assert stopped[0] - t_freeze <= STOP_WITHIN_S, stopped[0] - t_freeze

@@ -222,16 +222,19 @@ class RobotAgent:
             self.safety.last_clearance,
         )
 
-    def brake(self, t: float, pos_w: FloatArray, stop_now: bool = False) -> RobotCommand:
+    def brake(
+        self, t: float, pos_w: FloatArray, stop_now: bool = False, decel: float | None = None
+    ) -> RobotCommand:
         """Brake to a stop and hold (the drone's plan is stale, the mission is aborted,
         or an emergency stop: ``stop_now`` drops the speed to zero at once).
 
-        Speed falls at the tracker's acceleration limit, the controllers' memory is
-        cleared (so nothing winds up while standing), and the stuck timer is paused.
+        Speed falls at ``decel`` [m/s^2] (default: the tracker's acceleration limit), the
+        controllers' memory is cleared (so nothing winds up while standing), and the stuck
+        timer is paused.
         """
         cfg = self.cfg
         v_prev = self.tracker.last_v
-        step = cfg.tracker.a_max * cfg.dt
+        step = (cfg.tracker.a_max if decel is None else decel) * cfg.dt
         v = 0.0 if stop_now else math.copysign(max(abs(v_prev) - step, 0.0), v_prev)
         self.tracker.hold(v)
         self._prev_ref = None

@@ -60,6 +60,12 @@ class RobotNodeConfig:
     pinned: str | None = None
     # inputs older than this are stale [s]; sim time in lockstep, receive age in realtime
     stale_s: float = 0.3
+    # the drone's plan is late after this [s] and the robot starts a failsafe stop: a frozen
+    # drone board keeps its token, so only the plan's age tells, and the robot must be still
+    # within 0.5 s of the freeze (None: half the stale limit)
+    brake_after_s: float | None = None
+    # deceleration of a failsafe stop [m/s^2] (above the tracker's comfort limit)
+    failsafe_decel: float = 3.0
     startup_timeout_s: float = 60.0
     input_timeout_s: float = 1.0
     # the active set is re-published this often even when unchanged [s]
@@ -254,8 +260,13 @@ class RobotNode:
             plan = self._latest_plan
         drone = self.drone_pose.get()
         drone_alive = self.alive.is_alive("drone", self.keys.drone_id)
-        plan_stale = plan is None or self._is_stale(
-            plan.t, t, None if tick is not None else self.plans_age()
+        late_s = self.cfg.stale_s / 2 if self.cfg.brake_after_s is None else self.cfg.brake_after_s
+        plan_stale = plan is None or is_stale(
+            self.cfg.timing,
+            plan.t,
+            t,
+            None if tick is not None else self.plans_age(),
+            late_s,
         )
         trace.mark("control in")  # for shared.trace; a no-op unless tracing
         if self.estop:
@@ -265,7 +276,8 @@ class RobotNode:
         elif self.aborted:
             cmd, mode = self.agent.brake(t, pos), "hold: mission aborted"
         elif not drone_alive or (plan_stale and tick != 0):
-            cmd, mode = self.agent.brake(t, pos), "brake: drone agent gone or plan stale"
+            cmd = self.agent.brake(t, pos, decel=self.cfg.failsafe_decel)
+            mode = "brake: drone agent gone or plan stale"
         else:
             scan = None
             if scan_due:
