@@ -32,13 +32,15 @@ from typing import Any
 
 from evaluation.stats import paired_difference
 from evaluation.trials import TrialSpec, family_case, run_trials
-from shared.params import TABLE_I, ImpedanceParams
+from shared.params import ENVELOPE, TABLE_I, ImpedanceParams
 
 logger = logging.getLogger(__name__)
 
 SEARCH_SEED0 = 100_000
 HOLDOUT_SEED0 = 200_000
-# the search space: (low, high, log scale)
+# asks per candidate flown, at most (the rest fall outside the parameter envelope)
+MAX_ASKS_PER_CANDIDATE = 20
+# the search space: (low, high, log scale); candidates outside the envelope are pruned
 SPACE: dict[str, tuple[float, float, bool]] = {
     "m": (0.5, 3.0, True),
     "k": (1.0, 10.0, True),
@@ -111,22 +113,32 @@ def run_tuning(cfg: TuneConfig, progress: bool = False) -> dict[str, Any]:
         # Table I's row first, so the search starts from the paper's hand-tuned point
         row = TABLE_I[case_id]
         study.enqueue_trial({"m": row.m, "k": row.k, "d": row.d, "f_coeff": row.f_coeff})
-    for i in range(len(done), cfg.budget):
+    flown, asked = len(done), 0
+    # candidates outside the parameter envelope are pruned unflown; a bound on the asks keeps
+    # a search space that is mostly outside it from running for ever
+    while flown < cfg.budget and asked < MAX_ASKS_PER_CANDIDATE * cfg.budget:
         trial = study.ask()
+        asked += 1
         values = {
             name: trial.suggest_float(name, lo, hi, log=log)
             for name, (lo, hi, log) in SPACE.items()
         }
+        why = ENVELOPE.violation(**values)
+        if why is not None:
+            study.tell(trial, state=optuna.trial.TrialState.PRUNED)
+            logger.debug("candidate %s outside the envelope: %s", values, why)
+            continue
+        flown += 1
         rows = _fly(
             cfg,
             ImpedanceParams(**values),
             search_seeds,
-            f"tune {cfg.scenario} {i + 1}/{cfg.budget}",
+            f"tune {cfg.scenario} {flown}/{cfg.budget}",
             progress,
         )
         score = sum(trial_score(r) for r in rows) / len(rows)
         study.tell(trial, score)
-        logger.info("candidate %d: %s -> %.3f", i + 1, values, score)
+        logger.info("candidate %d: %s -> %.3f", flown, values, score)
     best = study.best_trial
     tuned = ImpedanceParams(**{k: float(v) for k, v in best.params.items()})
     holdout_seeds = range(HOLDOUT_SEED0, HOLDOUT_SEED0 + cfg.holdout)

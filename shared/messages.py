@@ -30,7 +30,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from shared.codec import Decoder, drop_counts, encode
-from shared.params import PARAM_BOUNDS, ParamsSource
+from shared.params import ENVELOPE, PARAM_BOUNDS, ParamsSource
 from shared.summary import RunSummary
 
 __all__ = ["Decoder", "drop_counts", "encode"]  # and every model below
@@ -52,6 +52,14 @@ def bounded(name: str) -> Any:
     if b.low_open:
         return Field(gt=b.low, le=b.high)
     return Field(ge=b.low, le=b.high)
+
+
+def inside_envelope(msg: Any) -> Any:
+    """A model validator: the message's (m, k, d, f_coeff) inside ``shared.params.ENVELOPE``."""
+    why = ENVELOPE.violation(msg.m, msg.k, msg.d, msg.f_coeff)
+    if why is not None:
+        raise ValueError(f"params outside the envelope: {why}")
+    return msg
 
 
 class Message(BaseModel):
@@ -356,6 +364,8 @@ class ActiveParamsMsg(Message):
     # increases by one on every change
     version: int = Field(ge=0)
 
+    check_envelope = model_validator(mode="after")(inside_envelope)
+
 
 class ParamsRequest(Message):
     """An operator's ``params set <case_id>`` or ``params clear``."""
@@ -390,6 +400,8 @@ class PerceptionParams(Message):
     d: float = bounded("d")
     # deflection coefficient [-]
     f_coeff: float = bounded("f_coeff")
+
+    check_envelope = model_validator(mode="after")(inside_envelope)
 
 
 # --- the mission ---------------------------------------------------------------------------

@@ -36,7 +36,9 @@ class Bound:
             raise ValueError(f"params.{name} must be {self.describe()}, got {value!r}")
 
     def holds(self, value: float) -> bool:
-        """Whether ``value`` is a finite number inside the range."""
+        """Whether ``value`` is a finite number (not a string or a bool) inside the range."""
+        if isinstance(value, str | bytes | bool):
+            return False
         try:
             v = float(value)
         except (TypeError, ValueError):
@@ -65,6 +67,102 @@ PARAM_BOUNDS: dict[str, Bound] = {
 
 
 @dataclass(frozen=True)
+class Envelope:
+    """What the robot can track, as limits on the drone-robot link's dynamics.
+
+    The link's reference swings as a second-order system with natural frequency
+    ``w_n = sqrt(k/m)`` [rad/s] and damping ratio ``zeta = d / (2 sqrt(k m))``. A set is inside
+    the envelope when all of these hold (docs/DESIGN.md, "Parameters", gives the reasoning):
+
+    - ``w_n <= 2 pi f_control / periods_per_cycle``: the robot's controller sees every swing
+      over at least ``periods_per_cycle`` control periods (48 Hz: w_n <= 10.1 rad/s);
+    - ``zeta_min <= zeta <= zeta_max``: the reference neither rings (each overshoot under 37 %
+      of the last at 0.3) nor crawls (at 4 the slow pole is 0.13 w_n);
+    - ``hypot(v_drone, f_coeff r_imp_max w_n g(zeta)) <= v_robot``: the fastest swing, the
+      step response to the largest deflection ``f_coeff r_imp_max`` (peak speed
+      ``delta w_n g(zeta)``), on top of the drone's cruise, is within the robot's top speed;
+    - ``c_link v_drone / k <= trail_max``: the reference trails the drone by at most
+      ``trail_max`` at cruise;
+    - ``8 m / d <= settle_max_s``: the link settles within ``settle_max_s``.
+
+    The defaults are the default robot's (a Husky: top speed 1.0 m/s, half-width 0.345 m,
+    obstacle-link margin 0.3 m, short obstacles up to 0.4 m in radius, so r_imp <= 1.05 m),
+    the default drone's cruise (0.45 m/s), ``c_link`` 1.0 N*s/m and 48 Hz control; a test
+    keeps them equal to those modules' defaults.
+    """
+
+    # control rate [Hz]
+    control_hz: float = 48.0
+    # control periods per natural period, at least [-]
+    periods_per_cycle: float = 30.0
+    # damping ratio range [-]
+    zeta_min: float = 0.3
+    zeta_max: float = 4.0
+    # robot top speed [m/s]
+    v_robot: float = 1.0
+    # drone cruise speed [m/s]
+    v_drone: float = 0.45
+    # largest obstacle-link influence radius [m]
+    r_imp_max: float = 1.05
+    # drone-robot force gain [N*s/m]
+    c_link: float = 1.0
+    # largest trail of the reference behind the drone at cruise [m]
+    trail_max: float = 1.0
+    # longest 2 % settling time 8 m / d [s]
+    settle_max_s: float = 12.0
+
+    @property
+    def w_max(self) -> float:
+        """The largest natural frequency [rad/s]."""
+        return 2.0 * math.pi * self.control_hz / self.periods_per_cycle
+
+    def violation(self, m: float, k: float, d: float, f_coeff: float) -> str | None:
+        """Why the set ``(m, k, d, f_coeff)`` is outside the envelope, or None when inside."""
+        w_n = math.sqrt(k / m)
+        zeta = d / (2.0 * math.sqrt(k * m))
+        if w_n > self.w_max:
+            return f"natural frequency sqrt(k/m) = {w_n:.3g} rad/s above {self.w_max:.3g}"
+        if not self.zeta_min <= zeta <= self.zeta_max:
+            return (
+                f"damping ratio d/(2 sqrt(km)) = {zeta:.3g} outside "
+                f"[{self.zeta_min:g}, {self.zeta_max:g}]"
+            )
+        swing = f_coeff * self.r_imp_max * w_n * step_peak_speed(zeta)
+        if math.hypot(self.v_drone, swing) > self.v_robot:
+            return (
+                f"the largest swing ({swing:.3g} m/s) on top of the drone's cruise exceeds the "
+                f"robot's top speed {self.v_robot:g} m/s"
+            )
+        trail = self.c_link * self.v_drone / k
+        if trail > self.trail_max:
+            return f"the reference would trail the drone by {trail:.3g} m (> {self.trail_max:g})"
+        settle = 8.0 * m / d
+        if settle > self.settle_max_s:
+            return f"settling time 8m/d = {settle:.3g} s above {self.settle_max_s:g} s"
+        return None
+
+
+def step_peak_speed(zeta: float) -> float:
+    """The peak speed of a unit step response of ``x'' + 2 zeta w x' + w^2 x = w^2``, in units of
+    ``w`` [-]: ``exp(-zeta acos(zeta) / sqrt(1 - zeta^2))`` below critical damping, ``1/e`` at
+    it, and above it ``(exp(-r1 s) - exp(-r2 s)) / (r2 - r1)`` at ``s = ln(r2/r1) / (r2 - r1)``
+    from the two real poles ``-w r1``, ``-w r2``."""
+    if zeta < 1.0 - 1e-9:
+        root = math.sqrt(1.0 - zeta * zeta)
+        return math.exp(-zeta * math.acos(zeta) / root)
+    if zeta <= 1.0 + 1e-9:
+        return math.exp(-1.0)
+    root = math.sqrt(zeta * zeta - 1.0)
+    r1, r2 = zeta - root, zeta + root  # the poles' magnitudes in units of w, r1 < r2
+    # x'(t) = w (e^(-w r1 t) - e^(-w r2 t)) / (r2 - r1), largest where r1 e^(-r1 s) = r2 e^(-r2 s)
+    s_star = math.log(r2 / r1) / (r2 - r1)
+    return (math.exp(-r1 * s_star) - math.exp(-r2 * s_star)) / (r2 - r1)
+
+
+ENVELOPE = Envelope()
+
+
+@dataclass(frozen=True)
 class ImpedanceParams:
     """One set of impedance parameters, inside ``PARAM_BOUNDS``."""
 
@@ -80,6 +178,9 @@ class ImpedanceParams:
     def __post_init__(self) -> None:
         for name, bound in PARAM_BOUNDS.items():
             bound.check(name, getattr(self, name))
+        why = ENVELOPE.violation(self.m, self.k, self.d, self.f_coeff)
+        if why is not None:
+            raise ValueError(f"params outside the envelope: {why}")
 
     @property
     def damping_ratio(self) -> float:

@@ -271,7 +271,8 @@ def test_params_reject_f_coeff_outside_zero_two(f_coeff: float) -> None:
 
 @pytest.mark.parametrize("f_coeff", [0.0, 2.0])
 def test_params_accept_f_coeff_at_the_bounds(f_coeff: float) -> None:
-    assert ImpedanceParams(m=1.0, k=2.0, d=3.0, f_coeff=f_coeff).f_coeff == f_coeff
+    # a slow, critically damped link: the widest deflection still swings slower than the robot
+    assert ImpedanceParams(m=1.0, k=1.0, d=2.0, f_coeff=f_coeff).f_coeff == f_coeff
 
 
 def test_step_gives_the_matrix_forms_bits() -> None:

@@ -3,6 +3,8 @@ named, and seeded layouts are deterministic and follow their family's rules."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import yaml
@@ -159,3 +161,87 @@ def test_seeded_layouts_follow_the_family_and_the_solvability_rule(name: str) ->
 def test_seed_must_be_non_negative() -> None:
     with pytest.raises(ScenarioError, match="^--seed"):
         generate("case1", -1)
+
+
+def _replica_yaml() -> str:
+    from sim.scenarios import SCENARIO_DIR
+
+    return (SCENARIO_DIR / "case1.yaml").read_text()
+
+
+def test_a_scenario_file_over_the_size_limit_is_refused_unread(tmp_path: Path) -> None:
+    from sim.scenarios.spec import MAX_FILE_BYTES
+
+    big = tmp_path / "big.yaml"
+    big.write_text(_replica_yaml() + "\n# " + "x" * MAX_FILE_BYTES + "\n")
+    with pytest.raises(ScenarioError, match="larger than") as err:
+        load_scenario(str(big))
+    assert "\n" not in str(err.value)
+
+
+def test_too_many_obstacles_movers_or_waypoints_are_one_line_errors(tmp_path: Path) -> None:
+    import yaml
+
+    from sim.scenarios.spec import MAX_MOVERS, MAX_OBSTACLES, MAX_WAYPOINTS
+
+    base = yaml.safe_load(_replica_yaml())
+    one = base["obstacles"][0]
+    cases = {
+        "obstacles": {
+            **base,
+            "obstacles": [dict(one, name=f"o{i}") for i in range(MAX_OBSTACLES + 1)],
+        },
+        "movers": {
+            **base,
+            "movers": [{"obstacle": one["name"], "path": [[0, 0], [1, 0]], "speed": 0.1}]
+            * (MAX_MOVERS + 1),
+        },
+        "path": {
+            **base,
+            "movers": [
+                {
+                    "obstacle": one["name"],
+                    "path": [[0, i * 0.01] for i in range(MAX_WAYPOINTS + 1)],
+                    "speed": 0.1,
+                }
+            ],
+        },
+    }
+    for field, data in cases.items():
+        path = tmp_path / f"{field}.yaml"
+        path.write_text(yaml.safe_dump(data))
+        with pytest.raises(ScenarioError, match=field) as err:
+            load_scenario(str(path))
+        assert "\n" not in str(err.value), str(err.value)
+
+
+def test_yaml_errors_are_one_line_with_the_place(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nfamily: I\nobstacles: [\n  {name: a, kind: tall\n")
+    with pytest.raises(ScenarioError, match=r"not valid YAML .* line \d+, column \d+") as err:
+        load_scenario(str(bad))
+    assert "\n" not in str(err.value)
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text('a: &a ["x", "x", "x", "x"]\nb: &b [*a, *a, *a, *a]\nc: [*b, *b, *b, *b]\n')
+    with pytest.raises(ScenarioError, match="aliases"):
+        load_scenario(str(bomb))
+    binary = tmp_path / "binary.yaml"
+    binary.write_bytes(b"name: \xff\xfe\n")
+    with pytest.raises(ScenarioError, match="not UTF-8"):
+        load_scenario(str(binary))
+
+
+def test_the_command_line_says_a_bad_scenario_file_in_one_line(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: [unclosed\n")
+    exe = Path(sys.executable).with_name("swarmvlm")
+    out = subprocess.run(
+        [str(exe), "sim", "--scenario", str(bad)], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 2
+    errors = [line for line in out.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "not valid YAML" in errors[0], out.stderr
+    assert "Traceback" not in out.stderr

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import yaml
@@ -42,6 +42,28 @@ class ScenarioError(ValueError):
     """A scenario that cannot be run; the message starts with the offending field."""
 
 
+# Limits of a scenario file, far above any warehouse layout and far below what would make a
+# run take minutes or gigabytes: the file's size [bytes] and the counts of its parts.
+MAX_FILE_BYTES = 1_000_000
+MAX_OBSTACLES = 64
+MAX_MOVERS = 16
+MAX_WAYPOINTS = 64
+MAX_NAME_CHARS = 64
+MAX_DESCRIPTION_CHARS = 2_000
+
+
+class _NoAliasLoader(yaml.SafeLoader):
+    """YAML without anchors' aliases: a few lines of aliases can expand to gigabytes."""
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(
+                None, None, "aliases (*name) are not allowed in a scenario", event.start_mark
+            )
+        return super().compose_node(parent, index)
+
+
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -65,7 +87,7 @@ class PointSpec(_Model):
 
 
 class ObstacleSpec(_Model):
-    name: str = Field(min_length=1)
+    name: str = Field(min_length=1, max_length=MAX_NAME_CHARS)
     kind: Literal["tall", "short"]
     shape: Literal["box", "cylinder"]
     center: tuple[float, float]
@@ -93,24 +115,24 @@ class ObstacleSpec(_Model):
 
 
 class MoverSpec(_Model):
-    obstacle: str
+    obstacle: str = Field(max_length=MAX_NAME_CHARS)
     # waypoints of the obstacle's centre, travelled back and forth [m, world]
-    path: list[tuple[float, float]] = Field(min_length=2)
+    path: list[tuple[float, float]] = Field(min_length=2, max_length=MAX_WAYPOINTS)
     # speed along the path [m/s]
     speed: float = Field(gt=0.0)
 
 
 class Scenario(_Model):
-    name: str
+    name: str = Field(max_length=MAX_NAME_CHARS)
     family: Literal["I", "II", "III", "IV", "V", "VI"]
-    description: str = ""
+    description: str = Field(default="", max_length=MAX_DESCRIPTION_CHARS)
     seed: int | None = None
     arena: ArenaSpec = ArenaSpec()
     start: PoseSpec
     goal: PointSpec
     time_limit_s: float = Field(default=60.0, gt=0.0)
-    obstacles: list[ObstacleSpec] = []
-    movers: list[MoverSpec] = []
+    obstacles: list[ObstacleSpec] = Field(default=[], max_length=MAX_OBSTACLES)
+    movers: list[MoverSpec] = Field(default=[], max_length=MAX_MOVERS)
 
     @property
     def arena_geom(self) -> Arena:
@@ -274,9 +296,30 @@ def parse_scenario(
 
 
 def load_scenario_file(path: str | Path, footprint: Footprint | None = None) -> Scenario:
+    """A scenario from a YAML file; every failure is one ``ScenarioError`` line naming the
+    file and, for YAML, the line and column."""
     p = Path(path)
     try:
-        data = yaml.safe_load(p.read_text())
+        with p.open("rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ScenarioError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ScenarioError(f"{p}: larger than {MAX_FILE_BYTES:,} bytes; not a scenario")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{p}: not UTF-8 text (byte {exc.start})") from None
+    try:
+        data = yaml.load(text, Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader
     except yaml.YAMLError as exc:
-        raise ScenarioError(f"{p}: not valid YAML ({exc})") from None
+        raise ScenarioError(f"{p}: not valid YAML ({_yaml_reason(exc)})") from None
     return parse_scenario(data, str(p), footprint)
+
+
+def _yaml_reason(exc: yaml.YAMLError) -> str:
+    """A YAML error in one line: what is wrong and where (line and column, from 1)."""
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    mark = getattr(exc, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    return f"{problem}{where}"
