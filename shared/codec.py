@@ -29,6 +29,8 @@ M = TypeVar("M", bound=BaseModel)
 DROPS: collections.Counter[str] = collections.Counter()
 # at most one warning per key in this many seconds [s]
 WARN_PERIOD_S = 5.0
+# the largest payload a receiver parses, unless its model says otherwise [bytes]
+DEFAULT_MAX_BYTES = 1_000_000
 # how much of a failure's reason a warning shows [characters]
 REASON_CHARS = 80
 
@@ -94,9 +96,13 @@ class Decoder(Generic[M]):
     def __init__(self, model: type[M], key: str) -> None:
         self.model = model
         self.key = key
+        # a payload larger than this is dropped unread (a model may allow more: MAX_BYTES)
+        self.max_bytes = int(getattr(model, "MAX_BYTES", DEFAULT_MAX_BYTES))
 
     def __call__(self, payload: bytes) -> M | None:
         try:
+            if len(payload) > self.max_bytes:
+                raise ValueError(f"{len(payload)} bytes, above the limit of {self.max_bytes}")
             return self.model.model_validate_json(payload)
         except Exception as exc:  # a bad payload must never raise into the caller's thread
             _record_drop(self.key, self.model.__name__, exc)

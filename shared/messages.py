@@ -25,7 +25,7 @@ and ``drop_counts`` are re-exported here, beside the models they carry.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -40,6 +40,13 @@ Vec3 = tuple[float, float, float]
 # (x, y) [m] or [m/s]; world frame, horizontal
 Vec2 = tuple[float, float]
 Timing = Literal["lockstep", "realtime"]
+
+# Sizes of a message's parts, far above what the stack sends and far below what would cost a
+# receiver real time: points of a path, lidar beams, obstacles, characters of free text.
+MAX_POINTS = 4096
+MAX_BEAMS = 4096
+MAX_OBSTACLES = 256
+MAX_TEXT = 256
 
 # the one place a model's configuration is written
 _CONFIG = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
@@ -119,14 +126,14 @@ class DronePlan(Message):
     robot_position: Vec2 | None
     # the path the drone will fly, (x, y) [m; world frame], written out; empty when it is
     # given by reference to a preview (``preview_id``), and may be empty otherwise
-    path: list[Vec2]
+    path: list[Vec2] = Field(max_length=MAX_POINTS)
     at_goal: bool
     # the drone is held back by its leash to the robot
     leashed: bool
     # the drone is holding position (no goal, aborted, waiting)
     holding: bool = False
     # why the plan is what it is, for people
-    reason: str = ""
+    reason: str = Field(default="", max_length=MAX_TEXT)
     # The path by reference, so that a plan is a few hundred bytes rather than a few
     # kilobytes at the control rate: the path is ``target``'s (x, y) followed by the points
     # of preview ``preview_id`` from ``preview_start`` on. A preview (numbered upwards,
@@ -134,7 +141,7 @@ class DronePlan(Message):
     # that uses it; a receiver that has not seen it has no path for that plan.
     preview_id: int | None = Field(default=None, ge=0)
     preview_start: int = Field(default=0, ge=0)
-    preview: list[Vec2] | None = None
+    preview: list[Vec2] | None = Field(default=None, max_length=MAX_POINTS)
 
     @model_validator(mode="after")
     def _path_once(self) -> DronePlan:
@@ -180,7 +187,7 @@ class RobotCommand(Message):
     delta: Vec2
     # link displacement dx (2,) [m; world frame]
     dx: Vec2
-    links: list[LinkInfo] = Field(default_factory=list)
+    links: list[LinkInfo] = Field(default_factory=list, max_length=MAX_OBSTACLES)
     # the safety layer changed the command on this step
     intervened: bool = False
     # no progress for the configured time
@@ -202,9 +209,9 @@ class LidarScan(Message):
     # sensor heading [rad]
     yaw: float
     # beam angles [rad; body frame], one per beam
-    angles: list[float]
+    angles: list[float] = Field(max_length=MAX_BEAMS)
     # ranges [m], one per beam; max_range where a beam hits nothing
-    ranges: list[float]
+    ranges: list[float] = Field(max_length=MAX_BEAMS)
     # [m]
     max_range: float = Field(gt=0.0)
 
@@ -260,7 +267,7 @@ class TallMap(Message):
     t: float
     arena: ArenaInfo
     # tall obstacles only
-    obstacles: list[ObstacleInfo]
+    obstacles: list[ObstacleInfo] = Field(max_length=MAX_OBSTACLES)
     # mission goal (2,) [m; world frame], None before one is set
     goal: Vec2 | None
 
@@ -320,6 +327,9 @@ class Ack(Message):
 
 class CameraFrame(Message):
     """One overhead camera frame; ``data`` travels as URL-safe base64 in the JSON."""
+
+    # a frame may be larger than other messages: a lossless 640x480 PNG in base64 [bytes]
+    MAX_BYTES: ClassVar[int] = 16_000_000
 
     model_config = ConfigDict(
         extra="forbid",
@@ -431,7 +441,7 @@ class ObstaclePoses(Message):
     # lockstep tick, None in realtime
     tick: int | None = None
     # obstacle name -> centre [m; world] (x, y)
-    positions: dict[str, tuple[float, float]]
+    positions: dict[str, tuple[float, float]] = Field(max_length=MAX_OBSTACLES)
 
 
 class WorldTick(Message):

@@ -406,3 +406,28 @@ def test_alive_rejects_bad_names() -> None:
         Keys().alive("camera/1")
     with pytest.raises(ValueError):
         Keys().alive("camera", "*")
+
+
+def test_a_payload_over_its_model_s_size_limit_is_dropped_unparsed() -> None:
+    key = _key("too_big")
+    decode = Decoder(msgs.Pose, key)
+    assert decode(b" " * (codec.DEFAULT_MAX_BYTES + 1)) is None
+    assert drop_counts()[key] == 1
+    assert Decoder(msgs.CameraFrame, key).max_bytes > codec.DEFAULT_MAX_BYTES
+
+
+@pytest.mark.parametrize(
+    ("model", "field", "n"),
+    [
+        (msgs.LidarScan, "ranges", msgs.MAX_BEAMS + 1),
+        (msgs.DronePlan, "path", msgs.MAX_POINTS + 1),
+        (msgs.TallMap, "obstacles", msgs.MAX_OBSTACLES + 1),
+    ],
+)
+def test_lists_longer_than_their_limit_are_refused(model: Any, field: str, n: int) -> None:
+    example = next(m for m in EXAMPLES if isinstance(m, model))
+    data = json.loads(encode(example))
+    item = data[field][0] if data[field] else [0.0, 0.0]
+    data[field] = [item] * n
+    with pytest.raises(ValidationError, match=field):
+        model.model_validate(data)

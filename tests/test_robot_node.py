@@ -104,3 +104,30 @@ def test_a_later_tick_runs_on_the_plan_of_the_tick_before(node: Any) -> None:
     assert routes[0] is not None
     assert np.allclose(routes[0][-1], (1.5, 0.0))
     assert n.misses == {}
+
+
+def test_a_control_period_that_raises_is_answered_with_a_stop(node: Any) -> None:
+    """Whatever makes a control law raise, the loop lives: the period is counted and answered
+    with an immediate stop for the world's barrier."""
+    from shared.messages import RobotCommand as RobotCommandMsg
+
+    n, _ = node
+    with Bus(BusConfig(connect=n.bus.cfg.connect), n.keys, "test") as watch:
+        answers = watch.queue(n.keys.robot_cmd, RobotCommandMsg)
+        time.sleep(0.5)  # let the subscription reach the router
+
+        def broken(*a: Any, **k: Any) -> Any:
+            raise FloatingPointError("a control law gave up")
+
+        n.agent.tick = broken  # type: ignore[method-assign, union-attr]
+        n._take_plan(_plan(0))
+        for tick in (1, 2):
+            _step(n, tick)
+        got: list[Any] = []
+        deadline = time.monotonic() + 30.0
+        while len(got) < 2 and time.monotonic() < deadline:
+            got += answers.drain()
+            time.sleep(0.05)
+    assert n.faults == 2
+    assert [m.tick for m in got] == [1, 2]
+    assert all(m.v == 0.0 and m.omega == 0.0 and m.mode == "zero: control fault" for m in got)

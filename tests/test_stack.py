@@ -430,3 +430,64 @@ def test_a_frozen_drone_board_stops_the_robot_within_half_a_second() -> None:
     stopped = [p.t for p in after if speed(p) < 0.05]
     assert stopped, "the robot never stopped"
     assert stopped[0] - t_freeze <= STOP_WITHIN_S, stopped[0] - t_freeze
+
+
+def _hostile_plan(t: float, tick: int, huge: float) -> bytes:
+    """A drone plan that the schema admits and no drone would send: targets and a path at
+    the edge of a float, the path as long as a plan may be."""
+    return json.dumps(
+        {
+            "schema_version": 1,
+            "t": t,
+            "tick": tick,
+            "target": [huge, -huge, huge],
+            "velocity": [huge, huge, 0.0],
+            "robot_position": [-huge, huge],
+            "path": [[huge * (i % 3 - 1), huge] for i in range(4096)],
+            "at_goal": False,
+            "leashed": False,
+        }
+    ).encode()
+
+
+def test_schema_valid_but_absurd_inputs_never_stop_the_robot_s_loop(stack: Any) -> None:
+    """Plans at the edge of a float, far goals and absurd parameters on the robot's own keys:
+    the robot's process lives and keeps answering the world's ticks (a control period that
+    fails is answered with a stop), and once the flood ends the run goes on to the goal."""
+    s, w = stack
+    for role in ("world", "drone", "robot"):
+        s.start(role)
+    w.wait_sim_time(1.0)
+    keys = w.keys
+    done = threading.Event()
+
+    def flood() -> None:
+        n = 0
+        while not done.is_set() and n < 3000:
+            t, tick = w.sim_time(), int(w.sim_time() * 48)
+            for huge in (1e300, 1.7e308, 1e-300):
+                w.bus.session.put(keys.drone_plan, _hostile_plan(t, tick, huge))
+            w.bus.session.put(
+                keys.mission,
+                json.dumps(
+                    {"schema_version": 1, "action": "goto", "goal": [1e308, -1e308]}
+                ).encode(),
+            )
+            n += 1
+            done.wait(0.01)
+
+    flooder = threading.Thread(target=flood, daemon=True)
+    flooder.start()
+    try:
+        t0 = w.sim_time()
+        w.wait_sim_time(t0 + 3.0, timeout=240.0)  # the world's ticks are still answered
+        assert s.procs["robot"].poll() is None, "the robot's process died"
+    finally:
+        done.set()
+        flooder.join(timeout=30)
+    goal = load_scenario("case1").goal
+    w.bus.publish(keys.mission, MissionCommand(action="goto", goal=(goal.x, goal.y)))
+    msg = w.outcome.wait(timeout=240.0)
+    assert msg is not None
+    for role in ("world", "drone", "robot"):
+        assert s.procs[role].poll() in (None, 0), role

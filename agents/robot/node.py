@@ -17,6 +17,7 @@ world's poses are stale it commands zero motion; ``mission abort`` holds it unti
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -48,6 +49,9 @@ from shared.params import ActiveParams, ImpedanceParams
 from shared.runtime import Timing, is_stale
 
 logger = logging.getLogger(__name__)
+
+# a failing control period is logged at most once in this long [s]
+FAULT_LOG_PERIOD_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -131,6 +135,9 @@ class RobotNode:
         self.policy = ParamsPolicy(cfg.fallback, cfg.pinned)
         # perception answers refused by the parameter envelope (the set in use is kept)
         self.refused_params = 0
+        # control periods that raised, answered with a stop (see ``step``)
+        self.faults = 0
+        self._last_fault_log = -float("inf")
         self.agent: RobotAgent | None = None
         self.estop = False
         self.aborted = False
@@ -238,6 +245,44 @@ class RobotNode:
 
     # -------------------------------------------------------------------- tick
     def step(self, t: float, tick: int | None, scan_due: bool, world_stale: bool) -> None:
+        """One control period. Whatever an input makes a control law do, the loop lives: a
+        period that raises is counted, logged (at most once every few seconds) and answered
+        with an immediate stop, and the next period starts afresh."""
+        try:
+            self._step(t, tick, scan_due, world_stale)
+        except Exception:
+            self.faults += 1
+            now = time.monotonic()
+            if now - self._last_fault_log >= FAULT_LOG_PERIOD_S:
+                self._last_fault_log = now
+                logger.exception(
+                    "robot: a control period failed (%d so far); stopping for this period",
+                    self.faults,
+                )
+            self._fault_stop(t, tick)
+
+    def _fault_stop(self, t: float, tick: int | None) -> None:
+        """Stop at once for this period and still answer it (the world's barrier waits); the
+        control laws start afresh from the map and the goal, so no state that a bad input
+        left behind carries into the next period."""
+        pose = self.pose.get()
+        if self.agent is None or pose is None:
+            return
+        try:
+            m = self.map.get()
+            if m is not None:
+                arena, tall = tall_from_map(m)
+                self.agent = RobotAgent(
+                    self.cfg.agent, self.policy.active, self.agent.goal, arena, tall
+                )
+            here = np.array(pose.position[:2], dtype=float)
+            zero = np.zeros(2)
+            cmd = RobotCommand(0.0, 0.0, 0.0, 0.0, here, zero, zero, (), False, False, math.inf)
+            self._publish_cmd(cmd, t, tick, "zero: control fault")
+        except Exception:
+            logger.debug("robot: the fault stop failed too", exc_info=True)
+
+    def _step(self, t: float, tick: int | None, scan_due: bool, world_stale: bool) -> None:
         assert self.agent is not None
         self._inputs(t)
         pose = self.pose.get()

@@ -11,7 +11,8 @@ due, then the clock tick; it advances only when every live agent has answered fo
 that tick (the drone with its setpoint, the robot with its command, the camera with an
 acknowledgement on ticks that carry a frame). An agent whose liveliness token is gone
 is dropped from the barrier and re-admitted when it returns; an answer that does not
-come within ``barrier_timeout_s`` is counted as missed and the last command stands.
+come within ``barrier_timeout_s`` (``frame_timeout_s`` for the camera and perception on a
+frame tick) is counted as missed and the last command stands.
 Staleness is judged on sim time. ``realtime``: the world steps on the wall clock and
 applies the newest commands, judging staleness on their receive time; a stale drone
 setpoint is replaced by holding position, a stale robot command by stopping.
@@ -62,8 +63,13 @@ logger = logging.getLogger(__name__)
 class WorldNodeConfig:
     run: RunConfig = field(default_factory=make_config)
     timing: Timing = "lockstep"
-    # an answer to a tick is waited for at most this long before it counts as missed [s]
-    barrier_timeout_s: float = 2.0
+    # an agent's answer to a tick is waited for at most this long before it counts as missed
+    # [s]; a process that is gone leaves the barrier sooner, with its liveliness token
+    barrier_timeout_s: float = 5.0
+    # the camera's and perception's answers on a frame tick, at most this long [s]: a frame
+    # is rendered and sent through the perception service (the bridge's own request timeout
+    # is 5 s), which a busy machine may take seconds to do, and the world waits by design
+    frame_timeout_s: float = 15.0
     # the agents that must be alive before the run starts, and how long to wait [s]
     wait_for: tuple[str, ...] = ("drone", "robot")
     wait_timeout_s: float = 60.0
@@ -244,8 +250,12 @@ class WorldNode:
         for _, latest, _ in answers:  # every holder up to date, awaited this tick or not
             assert latest.channel is not None  # lockstep: the holders are direct
             latest.channel.poll()
-        for role, latest, ident in answers if frame_due else answers[:2]:
+        for role, latest, ident in answers[:2]:
             self._await_answer(role, latest, ident, tick, deadline)
+        if frame_due:
+            frame_deadline = time.monotonic() + self.cfg.frame_timeout_s
+            for role, latest, ident in answers[2:]:
+                self._await_answer(role, latest, ident, tick, max(deadline, frame_deadline))
 
     def _await_answer(
         self, role: str, latest: Latest[Any], ident: str, tick: int, deadline: float
