@@ -28,11 +28,13 @@ from shared.params import ENVELOPE, ImpedanceParams  # noqa: E402
 # name -> (m, k, d, f_coeff): the envelope's corners, then sets just past one of its limits
 SETS: dict[str, tuple[float, float, float, float]] = {
     "Table I row III": (1.2, 3.5, 3.0, 0.45),
-    "fast, light damping (w 10, zeta 0.3)": (0.1, 10.0, 0.6, 0.05),
-    "slow, heavy damping (w 0.55, zeta 4)": (1.5, 0.45, 6.57, 0.45),
+    "fast, light damping (w 5, zeta 0.3)": (0.4, 10.0, 1.2, 0.05),
+    "slow, heavy damping (w 0.55, zeta 2)": (1.5, 0.45, 3.28, 0.45),
     "widest swing (w 2.2, zeta 1, f 1.0)": (1.0, 4.84, 4.4, 1.0),
     "ringing, wide (w 3, zeta 0.3, f 0.42)": (1.0, 9.0, 1.8, 0.42),
     "outside: zeta 0.1": (1.0, 5.0, 0.45, 0.45),
+    "outside: w 10, zeta 0.3": (0.1, 10.0, 0.6, 0.05),
+    "outside: zeta 4 (w 0.55)": (1.5, 0.45, 6.57, 0.45),
     "outside: w 20": (0.05, 20.0, 1.26, 0.45),
     "outside: swing (f 1.5 at row I)": (1.0, 5.0, 2.5, 1.5),
     "outside: trail (k 0.2)": (1.0, 0.2, 1.0, 0.45),

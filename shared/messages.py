@@ -30,7 +30,8 @@ from typing import Any, ClassVar, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from shared.codec import Decoder, drop_counts, encode
-from shared.params import ENVELOPE, PARAM_BOUNDS, ParamsSource
+from shared.fields import MAX_BEAMS, MAX_OBSTACLES, MAX_POINTS, MAX_TEXT, bounded, inside_envelope
+from shared.params import ParamsSource
 from shared.summary import RunSummary
 
 __all__ = ["Decoder", "drop_counts", "encode"]  # and every model below
@@ -41,32 +42,8 @@ Vec3 = tuple[float, float, float]
 Vec2 = tuple[float, float]
 Timing = Literal["lockstep", "realtime"]
 
-# Sizes of a message's parts, far above what the stack sends and far below what would cost a
-# receiver real time: points of a path, lidar beams, obstacles, characters of free text.
-MAX_POINTS = 4096
-MAX_BEAMS = 4096
-MAX_OBSTACLES = 256
-MAX_TEXT = 256
-
 # the one place a model's configuration is written
 _CONFIG = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-def bounded(name: str) -> Any:
-    """A required field inside ``shared.params.PARAM_BOUNDS[name]``: the one envelope of the
-    impedance parameters, so a set outside it is a malformed payload, dropped on receipt."""
-    b = PARAM_BOUNDS[name]
-    if b.low_open:
-        return Field(gt=b.low, le=b.high)
-    return Field(ge=b.low, le=b.high)
-
-
-def inside_envelope(msg: Any) -> Any:
-    """A model validator: the message's (m, k, d, f_coeff) inside ``shared.params.ENVELOPE``."""
-    why = ENVELOPE.violation(msg.m, msg.k, msg.d, msg.f_coeff)
-    if why is not None:
-        raise ValueError(f"params outside the envelope: {why}")
-    return msg
 
 
 class Message(BaseModel):

@@ -75,9 +75,9 @@ class Envelope:
     the envelope when all of these hold (docs/DESIGN.md, "Parameters", gives the reasoning):
 
     - ``w_n <= 2 pi f_control / periods_per_cycle``: the robot's controller sees every swing
-      over at least ``periods_per_cycle`` control periods (48 Hz: w_n <= 10.1 rad/s);
+      over at least ``periods_per_cycle`` control periods (48 Hz: w_n <= 5.0 rad/s);
     - ``zeta_min <= zeta <= zeta_max``: the reference neither rings (each overshoot under 37 %
-      of the last at 0.3) nor crawls (at 4 the slow pole is 0.13 w_n);
+      of the last at 0.3) nor crawls (at 2 the slow pole is 0.27 w_n);
     - ``hypot(v_drone, f_coeff r_imp_max w_n g(zeta)) <= v_robot``: the fastest swing, the
       step response to the largest deflection ``f_coeff r_imp_max`` (peak speed
       ``delta w_n g(zeta)``), on top of the drone's cruise, is within the robot's top speed;
@@ -94,10 +94,10 @@ class Envelope:
     # control rate [Hz]
     control_hz: float = 48.0
     # control periods per natural period, at least [-]
-    periods_per_cycle: float = 30.0
+    periods_per_cycle: float = 60.0
     # damping ratio range [-]
     zeta_min: float = 0.3
-    zeta_max: float = 4.0
+    zeta_max: float = 2.0
     # robot top speed [m/s]
     v_robot: float = 1.0
     # drone cruise speed [m/s]
@@ -118,8 +118,11 @@ class Envelope:
 
     def violation(self, m: float, k: float, d: float, f_coeff: float) -> str | None:
         """Why the set ``(m, k, d, f_coeff)`` is outside the envelope, or None when inside."""
-        w_n = math.sqrt(k / m)
-        zeta = d / (2.0 * math.sqrt(k * m))
+        try:
+            w_n = math.sqrt(k / m)
+            zeta = d / (2.0 * math.sqrt(k * m))
+        except (ArithmeticError, ValueError):  # m or k m so small it rounds to zero
+            return f"m = {m!r} and k = {k!r} give no natural frequency or damping ratio"
         if w_n > self.w_max:
             return f"natural frequency sqrt(k/m) = {w_n:.3g} rad/s above {self.w_max:.3g}"
         if not self.zeta_min <= zeta <= self.zeta_max:

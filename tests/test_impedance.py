@@ -30,7 +30,7 @@ T_END = 10.0
 
 UNDER = TABLE_I["I"]  # zeta ~ 0.56
 CRITICAL = ImpedanceParams(m=1.2, k=3.5, d=2.0 * math.sqrt(3.5 * 1.2), f_coeff=0.45)
-OVER = ImpedanceParams(m=1.0, k=2.0, d=6.0, f_coeff=0.3)  # zeta ~ 2.12
+OVER = ImpedanceParams(m=1.0, k=2.0, d=5.5, f_coeff=0.3)  # zeta ~ 1.94
 
 PARAM_SETS = pytest.mark.parametrize(
     "params", [UNDER, CRITICAL, OVER], ids=["under", "critical", "over"]

@@ -23,9 +23,11 @@ OUTSIDE = [
     {"m": 1e-3, "k": 400.0, "d": 1.0, "f_coeff": 0.45},  # w_n 632 rad/s
     {"m": 1.0, "k": 5.0, "d": 0.45, "f_coeff": 0.45},  # zeta 0.1: rings
     {"m": 1.0, "k": 0.5, "d": 40.0, "f_coeff": 0.45},  # zeta 28: crawls
+    {"m": 0.1, "k": 10.0, "d": 0.6, "f_coeff": 0.05},  # w_n 10 rad/s: too fast to follow
     {"m": 1.0, "k": 5.0, "d": 2.5, "f_coeff": 1.5},  # swings faster than the robot drives
     {"m": 1.0, "k": 0.2, "d": 1.0, "f_coeff": 0.45},  # trails the drone by 2.25 m
     {"m": 40.0, "k": 40.0, "d": 20.0, "f_coeff": 0.45},  # settles in 16 s
+    {"m": 1e-300, "k": 1e-300, "d": 1.0, "f_coeff": 0.45},  # k m rounds to zero
 ]
 
 
@@ -81,4 +83,4 @@ def test_the_envelope_speaks_for_the_default_robot_drone_and_rate() -> None:
     assert ENVELOPE.c_link == robot.c_link
     # r_imp = r_o + half-width + margin, with short obstacles up to 0.4 m in radius
     assert ENVELOPE.r_imp_max == pytest.approx(0.4 + fp.width / 2 + links.margin, abs=0.01)
-    assert ENVELOPE.w_max == pytest.approx(2 * math.pi * 48 / 30)
+    assert ENVELOPE.w_max == pytest.approx(2 * math.pi * 48 / 60)

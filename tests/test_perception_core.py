@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
+from PIL import Image, ImageFile
 
 from services.vlm_rag.cases import (
     LAYOUTS,
+    Bounds,
     CaseDatabase,
     CaseError,
     CaseUpdate,
@@ -30,7 +31,7 @@ from services.vlm_rag.cases import (
     parse_description,
     template_descriptions,
 )
-from services.vlm_rag.images import ImageError, decode_image
+from services.vlm_rag.images import ImageError, decode_image, probe_image
 from services.vlm_rag.motion import mark_motion, match
 from services.vlm_rag.retrieval import RetrievalRules, decide
 from services.vlm_rag.scene import Scene, SceneObstacle, count_word, describe, describe_counts
@@ -146,6 +147,36 @@ def test_a_change_keeps_the_previous_revision_and_delete_keeps_the_case() -> Non
         gone.delete("nope")
 
 
+@pytest.mark.parametrize("value", ["1.1", True, None, "inf"])
+def test_parameters_are_numbers_not_strings_or_bools(value: object) -> None:
+    good = {"m": 1.0, "k": 2, "d": 3.0, "f_coeff": 0.3}  # an int is a number
+    assert Params.model_validate(good).k == 2.0
+    with pytest.raises(ValueError, match="m"):
+        Params.model_validate({**good, "m": value})
+    with pytest.raises(ValueError, match="tall"):
+        Layout.model_validate({"tall": [value, 1], "short": [1, 1]})
+
+
+def test_the_history_is_bounded_per_case_and_in_all() -> None:
+    db = default_database()
+    for i in range(6):
+        update = CaseUpdate(
+            title=f"II, take {i}",
+            params=Params(m=1.0 + 0.01 * i, k=2.0, d=3.0, f_coeff=0.3),
+            layout=Layout(tall=(2, 2), short=(1, 1)),
+        )
+        db = db.upsert("II", update, Bounds(history_per_case=2))
+    assert [h.revision for h in db.history] == [5, 6] and db.get("II").revision == 7
+    gone = db.delete("I", bounds=Bounds(history_per_case=2, history_total=2))
+    assert [(h.id, h.revision) for h in gone.history] == [("II", 6), ("I", 1)]
+    assert db.upsert("II", update, Bounds(history_per_case=0)).history == []
+    with pytest.raises(CaseError, match="the most allowed"):
+        db.upsert("NEW", update.model_copy(update={"descriptions": ["x"]}), Bounds(max_cases=6))
+    long_text = update.model_copy(update={"descriptions": ["y" * 301]})
+    with pytest.raises(CaseError, match="at most 300"):
+        db.upsert("II", long_text)
+
+
 def test_save_is_atomic(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     path = tmp_path / "cases.json"
     db = default_database()
@@ -253,6 +284,20 @@ def _bomb_png(w: int, h: int) -> bytes:
     )
 
 
+def test_the_declared_size_is_read_without_decoding(monkeypatch: pytest.MonkeyPatch) -> None:
+    def no_decoding(self: object) -> None:
+        raise AssertionError("decoded")
+
+    jpeg = io.BytesIO()
+    Image.new("L", (4096, 2048)).save(jpeg, "JPEG")
+    monkeypatch.setattr(ImageFile.ImageFile, "load", no_decoding)
+    assert probe_image(_bomb_png(4096, 4096), "image/png", 4096 * 4096) == (4096, 4096)
+    assert probe_image(jpeg.getvalue(), None, 4096 * 4096) == (4096, 2048)  # SOF, by magic
+    with pytest.raises(ImageError) as err:
+        probe_image(_bomb_png(100_000, 100_000), "image/png", 4096 * 4096)
+    assert err.value.code == "too_many_pixels"
+
+
 def test_images_decode_to_rgb() -> None:
     img = decode_image(_png(), "image/png", 10**7)
     assert img.shape == (480, 640, 3) and img.dtype == np.uint8
@@ -277,6 +322,10 @@ def test_bad_images_get_a_clear_error(data: bytes, kind: str, status: int, code:
     with pytest.raises(ImageError) as err:
         decode_image(data, kind, 4096 * 4096)
     assert (err.value.status, err.value.code) == (status, code)
+    if code != "bad_image":  # the header alone tells every other fault
+        with pytest.raises(ImageError) as err:
+            probe_image(data, kind, 4096 * 4096)
+        assert (err.value.status, err.value.code) == (status, code)
 
 
 # --------------------------------------------------------------------- backends, imports

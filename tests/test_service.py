@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -398,6 +399,33 @@ def test_four_concurrent_clients_all_get_answers(server: str) -> None:
     for t in threads:
         t.join(120)
     assert results == [200] * 20
+
+
+def test_real_http_refuses_a_tokenless_put_before_its_body_and_bounds_labels(
+    server: str,
+) -> None:
+    """A PUT declaring 20 MB without the token is answered 401 after 32 kB: the server never
+    waits for the rest. Made-up methods are counted as "other"."""
+    port = httpx.URL(server).port
+    assert port is not None
+    with socket.create_connection(("127.0.0.1", port)) as sock:
+        sock.sendall(
+            b"PUT /v1/cases/II HTTP/1.1\r\nHost: t\r\nContent-Type: application/json\r\n"
+            b"Content-Length: 20000000\r\n\r\n" + b"{" * 32768
+        )
+        sock.settimeout(60)
+        answer = b""
+        while b"\r\n\r\n" not in answer:
+            chunk = sock.recv(4096)
+            assert chunk, answer
+            answer += chunk
+    assert answer.startswith(b"HTTP/1.1 401"), answer[:200]
+    with httpx.Client(base_url=server, timeout=30) as c:
+        for i in range(50):
+            assert c.request(f"BOGUS{i}", "/v1/cases").status_code == 405
+        text = c.get("/metrics").text
+    assert "BOGUS" not in text
+    assert 'method="other",route="/v1/cases",status="405"' in text
 
 
 def test_fuzzed_requests_never_get_a_server_error(server: str) -> None:

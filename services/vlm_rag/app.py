@@ -21,6 +21,12 @@ import: the process answers ``/healthz`` at once and ``/readyz`` (and ``/v1/perc
 until they are in. Every error is JSON ``{"error": {"code": ..., "message": ...}}``
 (:mod:`services.vlm_rag.errors`); the service keeps serving.
 
+Under load and abuse: every body has a limit and a deadline, the case routes check the token
+before reading theirs, a frame's declared size is checked before it is decoded, perceive work is
+bounded (``max_in_flight`` at work, ``max_queue`` waiting, 503 with ``Retry-After`` past them),
+every metric label takes a bounded set of values, and the case history is bounded
+(docs/SECURITY.md, "Limits").
+
 The rest of the service: :mod:`~services.vlm_rag.deps` (the routes' dependencies and request
 guards), :mod:`~services.vlm_rag.schemas` (the bodies), :mod:`~services.vlm_rag.state` (what is
 loaded), :mod:`~services.vlm_rag.metrics` (Prometheus).
@@ -38,7 +44,7 @@ from fastapi import FastAPI
 
 from services.vlm_rag.deps import frames_from_request, read_body_limited, require_admin
 from services.vlm_rag.errors import ERROR_RESPONSES, ApiError, install_error_handlers
-from services.vlm_rag.metrics import Metrics, record_request
+from services.vlm_rag.metrics import Metrics, MetricsMiddleware
 from services.vlm_rag.routes import cases, health, perceive
 from services.vlm_rag.schemas import (
     CasesResponse,
@@ -84,11 +90,15 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     state: ServiceState = app.state.service
     s = state.settings
     logger.info(
-        "perception service: backend=%s cases=%s max_body=%d max_frames=%d",
+        "perception service: backend=%s cases=%s max_body=%d max_frames=%d max_in_flight=%d "
+        "max_queue=%d torch_threads=%d",
         s.backend,
         s.cases_path,
         s.max_body_bytes,
         s.max_frames,
+        s.max_in_flight,
+        s.max_queue,
+        s.torch_threads,
     )
     loader = threading.Thread(target=state.load, name="perception-load", daemon=True)
     loader.start()
@@ -113,10 +123,13 @@ def create_app(
         lifespan=lifespan,
         responses=ERROR_RESPONSES,
     )
-    app.state.service = ServiceState(s, perceiver_factory or default_factory)
-    app.state.metrics = Metrics()
+    state = ServiceState(s, perceiver_factory or default_factory)
+    metrics = Metrics()
+    metrics.watch(lambda: state.admission.running, lambda: state.admission.waiting)
+    app.state.service = state
+    app.state.metrics = metrics
     install_error_handlers(app)
-    app.middleware("http")(record_request)
+    app.add_middleware(MetricsMiddleware)
     app.include_router(perceive.router)
     app.include_router(cases.router)
     app.include_router(health.router)

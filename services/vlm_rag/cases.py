@@ -16,7 +16,12 @@ and VI).
 Validation (on load and on every change): parameters within physical ranges, layouts within
 themselves, each description in the template and consistent with its own case's layout, and no
 description stored twice, in one case or across two (identical texts with different parameters
-would make top-1 retrieval ambiguous).
+would make top-1 retrieval ambiguous). Numbers are typed strictly (``"m": "1.1"`` and
+``"m": true`` are refused, ``"m": 1`` is 1.0; counts must be integers), a description is at
+most :data:`MAX_DESCRIPTION_CHARS` characters and a case has at most :data:`MAX_DESCRIPTIONS`
+of them. A change keeps at most ``history_per_case`` earlier revisions of each case and at most
+``history_total`` in all (the oldest go first), and refuses a new case past ``max_cases``
+(:class:`Bounds`).
 
 Pure: pydantic and the standard library.
 """
@@ -26,18 +31,30 @@ from __future__ import annotations
 import json
 import os
 import re
+from collections import Counter
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from services.vlm_rag.scene import DESCRIPTION_VERSION, Scene, count_word, describe_counts
+from shared.fields import bounded, inside_envelope
 from shared.files import atomic_write
-from shared.messages import bounded
 from shared.params import TABLE_I
 
 CASE_ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+# the longest description and the most descriptions of one case (a layout spelling out every
+# count combination has at most 324; a template description is about 110 characters)
+MAX_DESCRIPTION_CHARS = 300
+MAX_DESCRIPTIONS = 500
+# what a change keeps by default: earlier revisions per case and in all, and cases
+DEFAULT_HISTORY_PER_CASE = 20
+DEFAULT_HISTORY_TOTAL = 200
+DEFAULT_MAX_CASES = 64
+# a count of a layout: an integer, never a string, a float or a bool
+Count = Annotated[int, Field(strict=True)]
 # the largest count a stored layout spells out (V and VI say "3 or more")
 MAX_STORED_COUNT = 8
 _TEMPLATE = re.compile(
@@ -51,11 +68,21 @@ class CaseError(ValueError):
     """A case or a change to the database breaks a rule; the message says which."""
 
 
+@dataclass(frozen=True)
+class Bounds:
+    """What a change keeps: earlier revisions per case and in all, and the most cases."""
+
+    history_per_case: int = DEFAULT_HISTORY_PER_CASE
+    history_total: int = DEFAULT_HISTORY_TOTAL
+    max_cases: int = DEFAULT_MAX_CASES
+
+
 class Params(BaseModel):
     """Impedance parameters (paper Table I), inside the one envelope every process uses
     (``shared.params.PARAM_BOUNDS``)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    # strict numbers: an int is taken as a float, a string or a bool is refused
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
     # virtual mass [kg]
     m: float = bounded("m")
@@ -66,14 +93,17 @@ class Params(BaseModel):
     # impedance (deflection) force coefficient F [-]
     f_coeff: float = bounded("f_coeff")
 
+    # and inside the envelope of what the robot can track (shared.params.ENVELOPE)
+    check_envelope = model_validator(mode="after")(inside_envelope)
+
 
 class Layout(BaseModel):
     """What a case looks like: inclusive count ranges and whether something moves."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    tall: tuple[int, int]
-    short: tuple[int, int]
+    tall: tuple[Count, Count]
+    short: tuple[Count, Count]
     # "none": nothing moves; "some": at least one obstacle moves
     moving: Literal["none", "some"] = "none"
 
@@ -147,18 +177,29 @@ class Case(BaseModel):
     # where the layout comes from: the paper's own or this project's reading of it
     layout_source: Literal["paper", "project"]
     descriptions: list[str] = Field(min_length=1)
-    revision: int = Field(default=1, ge=1)
+    revision: int = Field(default=1, ge=1, strict=True)
     updated: str = ""
 
     @model_validator(mode="after")
     def _consistent(self) -> Case:
         if not CASE_ID.match(self.id):
-            raise ValueError(f"case id {self.id!r} must be 1-32 letters, digits, '_' or '-'")
+            shown = self.id if len(self.id) <= 40 else self.id[:40] + "..."
+            raise ValueError(f"case id {shown!r} must be 1-32 letters, digits, '_' or '-'")
+        if len(self.descriptions) > MAX_DESCRIPTIONS:
+            raise ValueError(
+                f"case {self.id}: {len(self.descriptions)} descriptions, at most "
+                f"{MAX_DESCRIPTIONS} allowed"
+            )
         if len(set(self.descriptions)) != len(self.descriptions):
             raise ValueError(f"case {self.id}: a description is listed twice")
         for text in self.descriptions:
             if not text.strip():
                 raise ValueError(f"case {self.id}: an empty description")
+            if len(text) > MAX_DESCRIPTION_CHARS:
+                raise ValueError(
+                    f"case {self.id}: a description of {len(text)} characters, at most "
+                    f"{MAX_DESCRIPTION_CHARS} allowed"
+                )
             counts = parse_description(text)
             if counts is not None and not self.layout.admits(*counts):
                 raise ValueError(
@@ -231,9 +272,13 @@ class CaseDatabase(BaseModel):
         return [(c.id, text) for c in self.cases for text in c.descriptions]
 
     # ---------------------------------------------------------------- changes
-    def upsert(self, case_id: str, update: CaseUpdate) -> CaseDatabase:
-        """A new database with ``case_id`` created or replaced; raises :class:`CaseError`."""
+    def upsert(self, case_id: str, update: CaseUpdate, bounds: Bounds = Bounds()) -> CaseDatabase:
+        """A new database with ``case_id`` created or replaced, the replaced revision kept in
+        the history as ``bounds`` allow; raises :class:`CaseError`, also for a new case past
+        ``bounds.max_cases``."""
         old = next((c for c in self.cases if c.id == case_id), None)
+        if old is None and len(self.cases) >= bounds.max_cases:
+            raise CaseError(f"the database holds {len(self.cases)} cases, the most allowed")
         descriptions = update.descriptions or template_descriptions(update.layout)
         try:
             new_case = Case(
@@ -250,20 +295,23 @@ class CaseDatabase(BaseModel):
             if old is None:
                 cases.append(new_case)
             history = [*self.history, old] if old is not None else list(self.history)
-            return CaseDatabase(cases=cases, history=history)
+            return CaseDatabase(cases=cases, history=trim_history(history, bounds))
         except ValueError as exc:
             raise CaseError(_first_error(exc)) from None
 
-    def delete(self, case_id: str, protected: frozenset[str] = frozenset()) -> CaseDatabase:
-        """A new database without ``case_id`` (kept in the history); KeyError if unknown,
-        :class:`CaseError` for a protected case or the last one."""
+    def delete(
+        self, case_id: str, protected: frozenset[str] = frozenset(), bounds: Bounds = Bounds()
+    ) -> CaseDatabase:
+        """A new database without ``case_id`` (kept in the history as ``bounds`` allow); KeyError
+        if unknown, :class:`CaseError` for a protected case or the last one."""
         old = self.get(case_id)
         if case_id in protected:
             raise CaseError(f"case {case_id} is the fallback case and cannot be deleted")
         if len(self.cases) == 1:
             raise CaseError("the last case cannot be deleted")
         return CaseDatabase(
-            cases=[c for c in self.cases if c.id != case_id], history=[*self.history, old]
+            cases=[c for c in self.cases if c.id != case_id],
+            history=trim_history([*self.history, old], bounds),
         )
 
     # -------------------------------------------------------------------- files
@@ -282,6 +330,21 @@ class CaseDatabase(BaseModel):
         """Write atomically: a temporary file beside ``path``, flushed, then renamed over it."""
         text = json.dumps(self.model_dump(mode="json"), indent=1, ensure_ascii=False) + "\n"
         return atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
+
+
+def trim_history(history: list[Case], bounds: Bounds) -> list[Case]:
+    """The newest ``bounds.history_per_case`` revisions of each case in ``history`` (oldest
+    first), and of those the newest ``bounds.history_total``."""
+    kept: list[Case] = []
+    seen: Counter[str] = Counter()
+    for case in reversed(history):
+        if len(kept) >= bounds.history_total:
+            break
+        if seen[case.id] < bounds.history_per_case:
+            seen[case.id] += 1
+            kept.append(case)
+    kept.reverse()
+    return kept
 
 
 def _first_error(exc: ValueError) -> str:

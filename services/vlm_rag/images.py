@@ -1,11 +1,14 @@
 """Image bytes to RGB arrays, refusing what is not a whole PNG or JPEG of a sane size.
 
+    w, h = probe_image(data, "image/png", max_pixels=16_777_216)     # the header only
     frame = decode_image(data, "image/png", max_pixels=16_777_216)   # (H, W, 3) uint8
 
 Every failure is an :class:`ImageError` with an HTTP status and a short code: 400 for bytes that
 are not an image of the declared kind, or a truncated one; 413 for an image with more pixels than
 allowed (checked from the header, before any pixel is decoded: a decompression bomb never
-expands); 415 for a type other than PNG or JPEG.
+expands); 415 for a type other than PNG or JPEG. :func:`probe_image` reads the size the header
+declares (PNG's IHDR, JPEG's SOF) without decoding a pixel, so the service refuses a frame of
+the wrong size before it spends anything on it.
 """
 
 from __future__ import annotations
@@ -33,14 +36,10 @@ def media_type(content_type: str | None) -> str:
     return (content_type or "").split(";")[0].strip().lower()
 
 
-def decode_image(
-    data: bytes, content_type: str | None, max_pixels: int, name: str = "image"
-) -> NDArray[np.uint8]:
-    """The RGB pixels (H, W, 3) uint8 of a PNG or JPEG; :class:`ImageError` otherwise.
-
-    ``content_type`` may be None or ``application/octet-stream`` (a multipart part sent without
-    a type): the format is then told from the magic bytes.
-    """
+def _open(
+    data: bytes, content_type: str | None, max_pixels: int, name: str
+) -> tuple[Image.Image, str]:
+    """The lazily opened image (its header read, no pixel decoded) and its format."""
     kind = media_type(content_type)
     if not data:
         raise ImageError(400, "empty_image", f"{name}: the image is empty")
@@ -59,16 +58,46 @@ def decode_image(
         with warnings.catch_warnings():
             warnings.simplefilter("error", Image.DecompressionBombWarning)
             img: Image.Image = Image.open(io.BytesIO(data), formats=[fmt])
-            w, h = img.size
-            if w * h > max_pixels:
-                raise ImageError(
-                    413,
-                    "too_many_pixels",
-                    f"{name}: {w}x{h} is {w * h} pixels, over the limit of {max_pixels}",
-                )
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
+        raise ImageError(413, "too_many_pixels", f"{name}: {exc}") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+        raise ImageError(
+            400, "bad_image", f"{name}: cannot decode the {fmt} image ({exc})"
+        ) from None
+    w, h = img.size
+    if w * h > max_pixels:
+        raise ImageError(
+            413,
+            "too_many_pixels",
+            f"{name}: {w}x{h} is {w * h} pixels, over the limit of {max_pixels}",
+        )
+    return img, fmt
+
+
+def probe_image(
+    data: bytes, content_type: str | None, max_pixels: int, name: str = "image"
+) -> tuple[int, int]:
+    """The ``(width, height)`` a PNG's or JPEG's header declares, no pixel decoded; the same
+    :class:`ImageError` as :func:`decode_image` for what is not an image of a sane size."""
+    img, _ = _open(data, content_type, max_pixels, name)
+    size = img.size
+    img.close()
+    return size
+
+
+def decode_image(
+    data: bytes, content_type: str | None, max_pixels: int, name: str = "image"
+) -> NDArray[np.uint8]:
+    """The RGB pixels (H, W, 3) uint8 of a PNG or JPEG; :class:`ImageError` otherwise.
+
+    ``content_type`` may be None or ``application/octet-stream`` (a multipart part sent without
+    a type): the format is then told from the magic bytes.
+    """
+    img, fmt = _open(data, content_type, max_pixels, name)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
             img.load()
-    except ImageError:
-        raise
     except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
         raise ImageError(413, "too_many_pixels", f"{name}: {exc}") from None
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:

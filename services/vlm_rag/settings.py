@@ -19,7 +19,13 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from services.vlm_rag.cases import default_cases_path
+from services.vlm_rag.cases import (
+    DEFAULT_HISTORY_PER_CASE,
+    DEFAULT_HISTORY_TOTAL,
+    DEFAULT_MAX_CASES,
+    Bounds,
+    default_cases_path,
+)
 from shared.camera_model import CameraCalibration
 
 ENV_PREFIX = "SWARMVLM_PERCEPTION_"
@@ -51,6 +57,11 @@ class Calibration(BaseModel):
         )
 
 
+def default_torch_threads() -> int:
+    """Half the cores, at least one (the measurement: docs/PERCEPTION.md, settings)."""
+    return max(1, (os.cpu_count() or 1) // 2)
+
+
 def _state_dir() -> Path:
     base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
     return Path(base) / "swarmvlm"
@@ -74,8 +85,13 @@ class Settings(BaseSettings):
     seed_cases_path: Path = Field(default_factory=default_cases_path)
     # bearer token for PUT/DELETE /v1/cases; unset disables case changes
     admin_token: SecretStr | None = None
-    # largest request body [bytes]; enforced while reading
+    # largest body of POST /v1/perceive [bytes]; enforced while reading
     max_body_bytes: int = Field(default=10 * 1024 * 1024, ge=1024)
+    # largest body of PUT /v1/cases/{id} [bytes] (the largest valid case is about 160 kB);
+    # routes that take no body refuse one
+    max_case_body_bytes: int = Field(default=256 * 1024, ge=1024)
+    # the whole body must have arrived this long after the headers [s]; 408 otherwise
+    body_timeout_s: float = Field(default=10.0, gt=0.0, le=3600.0)
     # largest image [pixels]; a bigger one is refused before it is decoded (decompression bombs)
     max_pixels: int = Field(default=4096 * 4096, ge=256)
     # most frames in one request
@@ -89,12 +105,34 @@ class Settings(BaseSettings):
     # descriptions whose embeddings are kept (0: embed every request afresh)
     embed_cache_size: int = Field(default=4096, ge=0)
     # PyTorch intra-op threads for the backend and the embedder (0: PyTorch's default, one per
-    # core). The model runs one request at a time, so its threads are how it uses the cores.
-    torch_threads: int = Field(default=0, ge=0, le=256)
+    # core). The default, half the cores, is measured (docs/PERCEPTION.md, settings): the model
+    # runs one request at a time, and the other cores decode the next frames.
+    torch_threads: int = Field(default_factory=default_torch_threads, ge=0, le=256)
+    # perceive requests being decoded or computed at once; more wait in a queue
+    max_in_flight: int = Field(default=2, ge=1, le=64)
+    # perceive requests waiting for a slot; past it, 503 overloaded with Retry-After at once
+    max_queue: int = Field(default=8, ge=0, le=1024)
+    # the Retry-After of a 503 overloaded [s]
+    retry_after_s: int = Field(default=1, ge=1, le=3600)
+    # earlier revisions kept per case and in all (the oldest go first), and most cases stored
+    history_per_case: int = Field(default=DEFAULT_HISTORY_PER_CASE, ge=0, le=1000)
+    max_history: int = Field(default=DEFAULT_HISTORY_TOTAL, ge=0, le=100_000)
+    max_cases: int = Field(default=DEFAULT_MAX_CASES, ge=1, le=4096)
+    # uvicorn: connections and requests at once before its own plain-text 503
+    # (limit_concurrency), idle keep-alive [s] (timeout_keep_alive), the largest request head
+    # [bytes] (h11_max_incomplete_event_size)
+    max_connections: int = Field(default=128, ge=4, le=65536)
+    keep_alive_s: int = Field(default=5, ge=1, le=300)
+    max_header_bytes: int = Field(default=16 * 1024, ge=1024, le=1024 * 1024)
     # the camera
     calibration: Calibration = Field(default_factory=Calibration)
     # log level of the service
     log_level: Literal["debug", "info", "warning", "error"] = "info"
+
+
+def case_bounds(s: Settings) -> Bounds:
+    """What a change to the case database keeps, from the settings."""
+    return Bounds(s.history_per_case, s.max_history, s.max_cases)
 
 
 @lru_cache

@@ -5,7 +5,8 @@
     state.require()       # the pipeline, or ApiError 503 while it is still loading
 
 The case database is copied from the packaged seed database on the first start
-(:func:`load_database`); changes to it are ordered by ``db_lock``.
+(:func:`load_database`); changes to it are ordered by ``db_lock``. ``admission`` bounds the
+perceive requests at work and waiting (:mod:`services.vlm_rag.admission`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import logging
 import threading
 from collections.abc import Callable
 
+from services.vlm_rag.admission import Admission
 from services.vlm_rag.cases import CaseDatabase
 from services.vlm_rag.errors import ApiError
 from services.vlm_rag.pipeline import Perceiver
@@ -50,6 +52,9 @@ class ServiceState:
         self.error = ""
         self.loaded = threading.Event()
         self.db_lock = threading.Lock()
+        self.admission = Admission(
+            settings.max_in_flight, settings.max_queue, settings.retry_after_s
+        )
 
     def load(self) -> None:
         """Load the case database and build the pipeline; a failure is kept in ``error``."""

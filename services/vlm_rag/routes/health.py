@@ -9,10 +9,10 @@ from fastapi import APIRouter, Response
 from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from services.vlm_rag.deps import MetricsDep, StateDep
+from services.vlm_rag.deps import GuardedRoute, MetricsDep, StateDep
 from services.vlm_rag.schemas import Health, Ready
 
-router = APIRouter(tags=["operations"])
+router = APIRouter(tags=["operations"], route_class=GuardedRoute)
 
 
 @router.get("/healthz", response_model=Health)

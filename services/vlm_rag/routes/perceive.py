@@ -2,8 +2,15 @@
 
 The frames come as the multipart file field ``image`` (repeated for several frames, oldest
 first) or as the raw body (``image/png`` or ``image/jpeg``). Each must have the calibrated
-camera's size. Decoding and the pipeline run on the thread pool; the answer carries the time of
-each stage (decode, model, embed, search, total), which the stage histogram also records.
+camera's size, which is checked from the image headers before anything is decoded.
+
+Then the request waits for one of ``max_in_flight`` slots (:mod:`services.vlm_rag.admission`):
+past ``max_queue`` waiting, 503 ``overloaded`` with ``Retry-After`` at once (when the gate is
+full as the request arrives, before its body is read, so a refusal costs next to nothing;
+uvicorn discards the body and the connection stays usable). A request whose client has gone by
+its turn is dropped, not computed. Decoding and the pipeline run on the thread pool, never on
+the event loop; the answer carries the time of each stage (decode, model, embed, search, total;
+the wait for a slot counts in total only), which the stage histogram also records.
 """
 
 from __future__ import annotations
@@ -15,13 +22,21 @@ from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 
 from services.vlm_rag.backends.base import BackendError
-from services.vlm_rag.deps import MetricsDep, PerceiverDep, SettingsDep, frames_from_request
-from services.vlm_rag.errors import ApiError
-from services.vlm_rag.images import ImageError, decode_image
+from services.vlm_rag.deps import (
+    GuardedRoute,
+    MetricsDep,
+    PerceiverDep,
+    SettingsDep,
+    StateDep,
+    frames_from_request,
+)
+from services.vlm_rag.errors import ApiError, ClientClosedError
+from services.vlm_rag.images import ImageError, decode_image, probe_image
 from services.vlm_rag.pipeline import Perception
 from services.vlm_rag.schemas import PerceiveResponse
+from services.vlm_rag.settings import Settings
 
-router = APIRouter(tags=["perception"])
+router = APIRouter(tags=["perception"], route_class=GuardedRoute)
 
 # the request body: the route reads it itself (multipart or raw), so it is declared here
 _REQUEST_BODY: dict[str, Any] = {
@@ -71,15 +86,40 @@ def answer_of(p: Perception, decode_ms: float, total_ms: float) -> PerceiveRespo
     )
 
 
+def check_sizes(parts: list[tuple[bytes, str | None]], settings: Settings) -> None:
+    """Each frame's declared size against the calibrated camera's, from its header alone:
+    ImageError for what is not an image, ApiError 422 ``wrong_image_size``."""
+    cam = settings.calibration
+    for i, (data, kind) in enumerate(parts):
+        w, h = probe_image(data, kind, settings.max_pixels, f"image {i}")
+        if (h, w) != (cam.height, cam.width):
+            raise ApiError(
+                422,
+                "wrong_image_size",
+                f"image {i} is {w}x{h}, the calibrated camera gives {cam.width}x{cam.height}",
+            )
+
+
 @router.post("/v1/perceive", response_model=PerceiveResponse, openapi_extra=_REQUEST_BODY)
 async def perceive_route(
-    request: Request, perceiver: PerceiverDep, settings: SettingsDep, metrics: MetricsDep
+    request: Request,
+    perceiver: PerceiverDep,
+    settings: SettingsDep,
+    metrics: MetricsDep,
+    state: StateDep,
 ) -> PerceiveResponse:
     """The case and impedance parameters for one or more top-down frames."""
     t0 = time.perf_counter()
+    state.admission.refuse_if_full()
     parts = await frames_from_request(request, settings)
+    try:
+        await run_in_threadpool(check_sizes, parts, settings)
+    except ImageError as exc:
+        raise ApiError(exc.status, exc.code, str(exc)) from None
+    before_wait = time.perf_counter() - t0
 
     def work() -> PerceiveResponse:
+        t_start = time.perf_counter()
         cam = settings.calibration
         frames = []
         for i, (data, kind) in enumerate(parts):
@@ -92,20 +132,23 @@ async def perceive_route(
                     f"camera gives {cam.width}x{cam.height}",
                 )
             frames.append(frame)
-        t1 = time.perf_counter()
+        decode_s = before_wait + time.perf_counter() - t_start
         result = perceiver.perceive(frames)
         total = (time.perf_counter() - t0) * 1e3
-        answer = answer_of(result, (t1 - t0) * 1e3, total)
+        answer = answer_of(result, decode_s * 1e3, total)
         for stage, ms in answer.timings_ms.items():
             metrics.stage.labels(stage, result.backend).observe(ms / 1e3)
-        metrics.cases.labels(result.case_id, str(result.confident).lower(), result.backend).inc()
+        metrics.count_case(result.case_id, result.confident, result.backend)
         return answer
 
-    try:
-        return await run_in_threadpool(work)
-    except ImageError as exc:
-        raise ApiError(exc.status, exc.code, str(exc)) from None
-    except BackendError as exc:
-        raise ApiError(502, "backend_failed", str(exc)) from None
-    except ValueError as exc:
-        raise ApiError(422, "unusable_frames", str(exc)) from None
+    async with state.admission.slot():
+        if await request.is_disconnected():
+            raise ClientClosedError("while its request waited (not computed)")
+        try:
+            return await run_in_threadpool(work)
+        except ImageError as exc:
+            raise ApiError(exc.status, exc.code, str(exc)) from None
+        except BackendError as exc:
+            raise ApiError(502, "backend_failed", str(exc)) from None
+        except ValueError as exc:
+            raise ApiError(422, "unusable_frames", str(exc)) from None
