@@ -227,13 +227,13 @@ def hostile_bus(stack: Stack, stop: threading.Event) -> None:
             stop.wait(0.05)
 
 
-def stacks(stop: threading.Event, results: list[dict[str, object]]) -> None:
+def stacks(stop: threading.Event, results: list[dict[str, object]], logs: Path) -> None:
     from shared.bus import Bus, bus_config
     from shared.keys import Keys
     from shared.messages import RunOutcome
 
     while not stop.is_set():
-        spec = StackSpec(scenario="case1", params="I", timeout_s=300)
+        spec = StackSpec(scenario="case1", params="I", timeout_s=300, log_dir=logs)
         with Stack(spec) as s:
             s.start("router")
             quiet = threading.Event()
@@ -266,7 +266,7 @@ def main() -> None:
             for _ in range(args.clients)
         ]
         threads.append(threading.Thread(target=bad_client, args=(url, port, png, stop, tally)))
-        threads.append(threading.Thread(target=stacks, args=(stop, runs)))
+        threads.append(threading.Thread(target=stacks, args=(stop, runs, state / "stacks")))
         t0 = time.monotonic()
         for t in threads:
             t.start()
