@@ -30,6 +30,8 @@ from PIL import Image
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.serving import start_service  # noqa: E402
+
 
 def pct(xs: list[float], q: float) -> float:
     xs = sorted(xs)
@@ -44,29 +46,11 @@ def frame_png(name: str) -> bytes:
 
 
 def start(backend: str, cache: bool) -> tuple[subprocess.Popen[bytes], str]:
-    from sim.nodes.launcher import free_port
-
-    port = free_port()
-    env = {**os.environ, "SWARMVLM_PERCEPTION_CASES_PATH": f"/tmp/bench-cases-{port}.json"}
+    env = {"SWARMVLM_PERCEPTION_CASES_PATH": f"/tmp/bench-cases-{os.getpid()}-{int(cache)}.json"}
     if not cache:
         env["SWARMVLM_PERCEPTION_EMBED_CACHE_SIZE"] = "0"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "swarmvlm.cli", "serve", "--backend", backend, "--port", str(port)],
-        env=env,
-        stdin=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 180
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(url + "/readyz", timeout=1).status_code == 200:
-                return proc, url
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.3)
-    proc.kill()
-    raise SystemExit("the service did not become ready")
+    proc, url, _ = start_service(env, ("--backend", backend), ready_s=180.0)
+    return proc, url
 
 
 def one_client(url: str, png: bytes, n: int) -> tuple[list[float], list[dict[str, float]]]:
@@ -132,8 +116,7 @@ def main() -> None:
                     f"{med['search']:.2f} | {rps:.0f} |"
                 )
         finally:
-            proc.terminate()
-            proc.wait(10)
+            stop_service(proc)
     print()
     print("stage columns: the service's own medians [ms]; p50/p99: the client's round trip")
 

@@ -26,7 +26,6 @@ import argparse
 import os
 import platform
 import resource
-import signal
 import subprocess
 import sys
 import tempfile
@@ -38,6 +37,10 @@ from pathlib import Path
 import httpx
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.serving import start_service, stop_service  # noqa: E402
+
 FRAME = ROOT / "docs" / "frames" / "case2_good.png"
 
 
@@ -66,44 +69,12 @@ def cpu_seconds(pid: int | None = None) -> float:
 
 
 def start(settings: dict[str, str], workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
-    sys.path.insert(0, str(ROOT))
-    from sim.nodes.launcher import free_port
-
-    port = free_port()
     env = {
-        **os.environ,
         "SWARMVLM_PERCEPTION_CASES_PATH": str(workdir / "cases.json"),
         **{f"SWARMVLM_PERCEPTION_{k.upper()}": v for k, v in settings.items()},
     }
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "swarmvlm.cli", "serve", "--port", str(port)],
-        env=env,
-        stdin=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 180
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise SystemExit(f"swarmvlm serve exited with {proc.returncode}")
-        try:
-            if httpx.get(url + "/readyz", timeout=1).status_code == 200:
-                return proc, url
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.3)
-    stop(proc)
-    raise SystemExit("the service did not become ready in 180 s")
-
-
-def stop(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+    proc, url, _ = start_service(env, ready_s=180.0)
+    return proc, url
 
 
 @dataclass
@@ -227,7 +198,7 @@ def main() -> None:
                 for n in counts
             ]
         finally:
-            stop(proc)
+            stop_service(proc)
     base = next((lv.throughput for lv in levels if lv.clients == 1), levels[0].throughput)
     print()
     print(

@@ -42,7 +42,8 @@ import httpx
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sim.nodes.launcher import Stack, StackSpec, free_port  # noqa: E402
+from bench.serving import start_service, stop_service  # noqa: E402
+from sim.nodes.launcher import Stack, StackSpec  # noqa: E402
 
 TOKEN = "soak-admin-token"
 
@@ -66,40 +67,13 @@ def declared_png(width: int, height: int) -> bytes:
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
 
 
-def start_service(state: Path) -> tuple[subprocess.Popen[bytes], str, int]:
-    port = free_port()
+def start(state: Path) -> tuple[subprocess.Popen[bytes], str, int]:
     env = {
-        **os.environ,
         "SWARMVLM_PERCEPTION_CASES_PATH": str(state / "cases.json"),
         "SWARMVLM_PERCEPTION_ADMIN_TOKEN": TOKEN,
     }
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "swarmvlm.cli",
-            "serve",
-            "--backend",
-            "detector",
-            "--port",
-            str(port),
-        ],
-        env=env,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-        stderr=open(state / "service.log", "wb"),  # noqa: SIM115 - the process owns it
-    )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 240
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(url + "/readyz", timeout=2).status_code == 200:
-                return proc, url, port
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.3)
-    proc.kill()
-    raise SystemExit("the service did not become ready")
+    log = open(state / "service.log", "wb")  # noqa: SIM115 - the service's, for its life
+    return start_service(env, ("--backend", "detector"), stderr=log)
 
 
 class Tally:
@@ -258,7 +232,7 @@ def main() -> None:
     png = (ROOT / "docs" / "frames" / "case2_good.png").read_bytes()
     with tempfile.TemporaryDirectory(prefix="swarmvlm-soak-") as tmp:
         state = Path(tmp)
-        proc, url, port = start_service(state)
+        proc, url, port = start(state)
         tally, stop = Tally(), threading.Event()
         runs: list[dict[str, object]] = []
         threads = [
@@ -286,8 +260,7 @@ def main() -> None:
                 t.join(timeout=400)
             service_alive = proc.poll() is None
             rss_end = rss_mb(proc.pid) if service_alive else float("nan")
-            proc.terminate()
-            proc.wait(30)
+            stop_service(proc)
         log_lines = len((state / "service.log").read_text(errors="replace").splitlines())
     print(
         f"machine: {platform.platform()}, python {platform.python_version()}, {os.cpu_count()} CPUs"
