@@ -30,7 +30,7 @@ from PIL import Image
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.serving import start_service  # noqa: E402
+from bench.serving import start_service, stop_service  # noqa: E402
 
 
 def pct(xs: list[float], q: float) -> float:
