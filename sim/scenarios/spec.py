@@ -57,7 +57,7 @@ class _NoAliasLoader(yaml.SafeLoader):
 
     def compose_node(self, parent: Any, index: Any) -> Any:
         if self.check_event(yaml.AliasEvent):
-            event = self.peek_event()
+            event = self.peek_event()  # type: ignore[no-untyped-call]  # the stub lacks types
             raise yaml.composer.ComposerError(
                 None, None, "aliases (*name) are not allowed in a scenario", event.start_mark
             )
