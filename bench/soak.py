@@ -180,20 +180,7 @@ def hostile_bus(stack: Stack, stop: threading.Event) -> None:
         }
     ).encode()
     with Bus(bus_config("client", [stack.spec.endpoint], None, None), keys, "hostile") as bus:
-        targets = [
-            keys.drone_pose,
-            keys.drone_setpoint,
-            keys.drone_plan,
-            keys.robot_pose,
-            keys.robot_cmd,
-            keys.robot_scan,
-            keys.clock,
-            keys.mission,
-            keys.params_active,
-            keys.params_operator,
-            keys.params_perception,
-            keys.camera_ack,
-        ]
+        targets = keys.data_keys()
         while not stop.is_set():
             bus.session.put(keys.params_perception, bad_params)
             for key in targets:

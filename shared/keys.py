@@ -186,3 +186,28 @@ class Keys:
         _check_chunk("role", role)
         _check_chunk("ident", ident)
         return f"{self.alive_prefix}/{role}/{ident}"
+
+    def data_keys(self) -> tuple[str, ...]:
+        """Every key this fleet's processes put messages on (liveliness tokens aside): what a
+        fault test or a soak floods with garbage."""
+        return (
+            self.drone_pose,
+            self.drone_setpoint,
+            self.drone_plan,
+            self.robot_pose,
+            self.robot_cmd,
+            self.robot_scan,
+            self.clock,
+            self.world_tick,
+            self.tall_map,
+            self.scenario,
+            self.outcome,
+            self.obstacles,
+            self.camera_frame,
+            self.camera_ack,
+            self.perception_ack,
+            self.params_active,
+            self.params_operator,
+            self.params_perception,
+            self.mission,
+        )

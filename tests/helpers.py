@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
+import threading
 import time
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -89,3 +92,25 @@ class Watcher:
 
     def close(self) -> None:
         self.bus.close()
+
+
+@contextlib.contextmanager
+def flooding(put_once: Callable[[], None], period_s: float, most: int) -> Iterator[None]:
+    """Call ``put_once`` every ``period_s`` (at most ``most`` times) on a thread while the
+    ``with`` block runs; the thread is stopped and joined at its end."""
+    done = threading.Event()
+
+    def run() -> None:
+        for _ in range(most):
+            if done.is_set():
+                return
+            put_once()
+            done.wait(period_s)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        thread.join(timeout=30)

@@ -431,3 +431,14 @@ def test_lists_longer_than_their_limit_are_refused(model: Any, field: str, n: in
     data[field] = [item] * n
     with pytest.raises(ValidationError, match=field):
         model.model_validate(data)
+
+
+def test_data_keys_name_every_message_key_of_the_fleet() -> None:
+    """``Keys.data_keys`` lists every key a message goes on, so a flood test covers a new one."""
+    keys = Keys("lab")
+    props = [
+        name
+        for name, value in vars(Keys).items()
+        if isinstance(value, property) and not name.startswith(("_", "alive", "prefix", "all"))
+    ]
+    assert sorted(keys.data_keys()) == sorted(getattr(keys, name) for name in props)

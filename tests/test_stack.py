@@ -9,13 +9,12 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import pytest
-from helpers import Watcher, speed
+from helpers import Watcher, flooding, speed
 
 from shared.messages import (
     ActiveParamsMsg,
@@ -130,22 +129,7 @@ def test_garbage_on_every_key_crashes_nothing_and_is_counted(stack: Any) -> None
         s.start(role)
     w.wait_sim_time(1.0)
     keys = w.keys
-    targets = [
-        keys.drone_pose,
-        keys.drone_setpoint,
-        keys.drone_plan,
-        keys.robot_pose,
-        keys.robot_cmd,
-        keys.robot_scan,
-        keys.clock,
-        keys.world_tick,
-        keys.tall_map,
-        keys.mission,
-        keys.params_active,
-        keys.params_operator,
-        keys.params_perception,
-        keys.camera_ack,
-    ]
+    targets = keys.data_keys()
     bad = [
         b"\xff\xfe\x00garbage",
         b'{"schema_version": 1, "nonsense": true}',
@@ -204,20 +188,15 @@ def test_a_stream_of_out_of_range_parameters_leaves_the_robot_driving(stack: Any
     w.bus.publish(keys.params_operator, ParamsRequest(action="clear"))
     back = active.wait(lambda m: m.case_id == "III" and m.source == "default", timeout=30.0)
     assert back is not None
-    done = threading.Event()
     sent = 0
 
     def flood() -> None:
         nonlocal sent
-        while not done.is_set() and sent < 4000:
-            for bad in OUT_OF_RANGE:
-                w.bus.session.put(keys.params_perception, _answer(w.sim_time(), **bad))
-                sent += 1
-            done.wait(0.02)
+        for bad in OUT_OF_RANGE:
+            w.bus.session.put(keys.params_perception, _answer(w.sim_time(), **bad))
+            sent += 1
 
-    flooder = threading.Thread(target=flood, daemon=True)
-    flooder.start()
-    try:
+    with flooding(flood, 0.02, 800):
         t0 = w.sim_time()
         w.wait_sim_time(t0 + 4.0, timeout=240.0)
         w.collect()
@@ -226,9 +205,6 @@ def test_a_stream_of_out_of_range_parameters_leaves_the_robot_driving(stack: Any
         seen = active.get()
         assert seen is not None and seen.case_id == "III" and seen.source == "default", seen
         assert seen.version == back.version, "an out-of-range set was adopted"
-    finally:
-        done.set()
-        flooder.join(timeout=30)
     assert sent > 0
     # the channel itself works: an answer inside the envelope, twice, is adopted
     for _ in range(2):
@@ -459,32 +435,18 @@ def test_schema_valid_but_absurd_inputs_never_stop_the_robot_s_loop(stack: Any) 
         s.start(role)
     w.wait_sim_time(1.0)
     keys = w.keys
-    done = threading.Event()
+    far_goal = {"schema_version": 1, "action": "goto", "goal": [1e308, -1e308]}
 
     def flood() -> None:
-        n = 0
-        while not done.is_set() and n < 3000:
-            t, tick = w.sim_time(), int(w.sim_time() * 48)
-            for huge in (1e300, 1.7e308, 1e-300):
-                w.bus.session.put(keys.drone_plan, _hostile_plan(t, tick, huge))
-            w.bus.session.put(
-                keys.mission,
-                json.dumps(
-                    {"schema_version": 1, "action": "goto", "goal": [1e308, -1e308]}
-                ).encode(),
-            )
-            n += 1
-            done.wait(0.01)
+        t, tick = w.sim_time(), int(w.sim_time() * 48)
+        for huge in (1e300, 1.7e308, 1e-300):
+            w.bus.session.put(keys.drone_plan, _hostile_plan(t, tick, huge))
+        w.bus.session.put(keys.mission, json.dumps(far_goal).encode())
 
-    flooder = threading.Thread(target=flood, daemon=True)
-    flooder.start()
-    try:
+    with flooding(flood, 0.01, 3000):
         t0 = w.sim_time()
         w.wait_sim_time(t0 + 3.0, timeout=240.0)  # the world's ticks are still answered
         assert s.procs["robot"].poll() is None, "the robot's process died"
-    finally:
-        done.set()
-        flooder.join(timeout=30)
     goal = load_scenario("case1").goal
     w.bus.publish(keys.mission, MissionCommand(action="goto", goal=(goal.x, goal.y)))
     msg = w.outcome.wait(timeout=240.0)
