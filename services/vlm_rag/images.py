@@ -13,8 +13,10 @@ the wrong size before it spends anything on it.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import warnings
+from collections.abc import Iterator
 
 import numpy as np
 from numpy.typing import NDArray
@@ -54,16 +56,8 @@ def _open(
             raise ImageError(400, "not_an_image", f"{name}: the bytes are not a PNG or a JPEG")
     if not data.startswith(_MAGIC[fmt]):
         raise ImageError(400, "not_an_image", f"{name}: the bytes are not a {fmt} image")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", Image.DecompressionBombWarning)
-            img: Image.Image = Image.open(io.BytesIO(data), formats=[fmt])
-    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
-        raise ImageError(413, "too_many_pixels", f"{name}: {exc}") from None
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
-        raise ImageError(
-            400, "bad_image", f"{name}: cannot decode the {fmt} image ({exc})"
-        ) from None
+    with _pil_errors(name, fmt):
+        img: Image.Image = Image.open(io.BytesIO(data), formats=[fmt])
     w, h = img.size
     if w * h > max_pixels:
         raise ImageError(
@@ -72,6 +66,22 @@ def _open(
             f"{name}: {w}x{h} is {w * h} pixels, over the limit of {max_pixels}",
         )
     return img, fmt
+
+
+@contextlib.contextmanager
+def _pil_errors(name: str, fmt: str) -> Iterator[None]:
+    """PIL's failures as the service's :class:`ImageError`s; a decompression bomb's warning
+    counts as the error it warns of."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            yield
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
+        raise ImageError(413, "too_many_pixels", f"{name}: {exc}") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+        raise ImageError(
+            400, "bad_image", f"{name}: cannot decode the {fmt} image ({exc})"
+        ) from None
 
 
 def probe_image(
@@ -94,16 +104,8 @@ def decode_image(
     a type): the format is then told from the magic bytes.
     """
     img, fmt = _open(data, content_type, max_pixels, name)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", Image.DecompressionBombWarning)
-            img.load()
-    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
-        raise ImageError(413, "too_many_pixels", f"{name}: {exc}") from None
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
-        raise ImageError(
-            400, "bad_image", f"{name}: cannot decode the {fmt} image ({exc})"
-        ) from None
+    with _pil_errors(name, fmt):
+        img.load()
     if img.mode != "RGB":
         img = img.convert("RGB")
     return np.asarray(img, dtype=np.uint8)
