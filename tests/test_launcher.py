@@ -45,9 +45,22 @@ def _living(pids: set[int]) -> list[int]:
 
 
 def test_up_on_ctrl_c_leaves_no_process_behind(tmp_path: Path) -> None:
+    """Ctrl-C on ``swarmvlm up`` (router, world, camera and both agents) ends every child. The
+    perception service and its bridge are left out to keep this quick: the perception test
+    below runs them to the end of a run, and the stack stops them the same way."""
     exe = Path(sys.executable).with_name("swarmvlm")
     proc = subprocess.Popen(
-        [str(exe), "up", "--scenario", "case1", "--json"],
+        [
+            str(exe),
+            "up",
+            "--scenario",
+            "case1",
+            "--camera-hz",
+            "1",
+            "--perception",
+            "off",
+            "--json",
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         start_new_session=True,
