@@ -4,7 +4,7 @@
 
 On the case4 replica: PyBullet's CPU renderer with and without shadows; the same with a
 collision plane that has no visual of its own (PyBullet then draws the infinite plane,
-which is what the world's floor used to be); the sensor models of both lighting
+a cheaper floor than the world's own); the sensor models of both lighting
 presets; and PNG against JPEG encoding (time and size). Means over ``--repeats``.
 """
 
