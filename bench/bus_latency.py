@@ -149,7 +149,7 @@ def bare_ping_pong(endpoint: str, n: int, gap_s: float = 0.0) -> list[float]:
     def watchdog() -> None:
         while not done.wait(0.25):
             if in_flight[0] and time.perf_counter() - in_flight[0] > PONG_TIMEOUT_S:
-                # an empty sample for this session alone wakes the recv: no pong is empty
+                # an empty sample for this Zenoh session alone wakes the recv: no pong is empty
                 s.put("bench/pong", b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
                 in_flight[0] = 0.0
 

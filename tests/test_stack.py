@@ -405,6 +405,7 @@ def test_a_frozen_drone_board_stops_the_robot_within_half_a_second() -> None:
     after = [p for p in w.robot_log if p.t >= t_freeze]
     stopped = [p.t for p in after if speed(p) < 0.05]
     assert stopped, "the robot never stopped"
+    print(f"the robot was below 0.05 m/s {stopped[0] - t_freeze:.3f} s after the freeze")
     assert stopped[0] - t_freeze <= STOP_WITHIN_S, stopped[0] - t_freeze
 
 

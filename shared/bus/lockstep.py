@@ -102,7 +102,7 @@ class DirectChannel(Generic[M]):
 
     Each message is decoded (a bad one dropped and counted, as everywhere) and handed to
     ``sink`` on the reader's thread. Zenoh's channel keeps the newest ``capacity`` samples, so
-    a slow reader never blocks Zenoh's own threads. An empty sample, put for this session
+    a slow reader never blocks Zenoh's own threads. An empty sample, put for this Zenoh session
     alone, is a wake-up (:meth:`wake`); nothing empty is ever a message.
     """
 
@@ -126,7 +126,7 @@ class DirectChannel(Generic[M]):
 
     def wake(self) -> None:
         """Make a :meth:`receive` or :meth:`wait_until` blocked on another thread look again
-        (an empty sample, put for this session only: nothing goes on the wire)."""
+        (an empty sample, put for this Zenoh session only: nothing goes on the wire)."""
         try:
             self._session.put(self._key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
         except Exception:  # the session is closing: the reader returns by itself

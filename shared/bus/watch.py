@@ -38,6 +38,7 @@ class RouterWatch:
         self._callbacks: list[Callable[[bool], None]] = [on_change] if on_change else []
         self._stop = threading.Event()
         self._lock = threading.Lock()
+        self.connected = False
         self.connected = self._has_router()
         self.losses = 0
         self._thread = threading.Thread(target=self._run, name=f"{name}-router-watch", daemon=True)
@@ -53,7 +54,7 @@ class RouterWatch:
         try:
             return any(True for _ in self._session.info.routers_zid())
         except Exception:  # a closing session: say nothing, the owner is stopping
-            return self.connected if hasattr(self, "connected") else False
+            return self.connected
 
     def _run(self) -> None:
         while not self._stop.wait(self._period_s):

@@ -70,7 +70,7 @@ def publish_once(role: str, bus: BusOptions, key: Any, msg: Any) -> None:
     cfg, keys = bus.open()
     try:
         with Bus(cfg, keys, role) as session:
-            time.sleep(0.3)  # let the router propagate the subscriptions to this session
+            time.sleep(0.3)  # let the router propagate the subscriptions to this Zenoh session
             session.publish(key(keys), msg)
             time.sleep(0.2)
     except BusError as exc:
