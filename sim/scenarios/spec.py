@@ -34,8 +34,11 @@ SHORT_MAX_M = 0.5
 # The lidar is mounted below the lowest short obstacle.
 LIDAR_HEIGHT_M = 0.15
 SHORT_MIN_M = 0.2
-# Moving obstacles: 0.1 m/s up to half the robot's top speed (1.0 m/s).
+# Moving obstacles of the six paper families: 0.1 m/s up to half the robot's top speed
+# (1.0 m/s); they pause while an agent is near. Movers that do not yield (the stress
+# families' crossing traffic) may go up to the robot's top speed.
 MOVER_SPEED_RANGE = (0.1, 0.5)
+FAST_MOVER_SPEED_RANGE = (0.1, 1.0)
 
 
 class ScenarioError(ValueError):
@@ -120,6 +123,30 @@ class MoverSpec(_Model):
     path: list[tuple[float, float]] = Field(min_length=2, max_length=MAX_WAYPOINTS)
     # speed along the path [m/s]
     speed: float = Field(gt=0.0)
+    # "shuttle": back and forth for the whole run; "once": from the first waypoint to the
+    # last, then it stands there
+    mode: Literal["shuttle", "once"] = "shuttle"
+    # it waits this long [s] at its first waypoint before it sets off
+    start_s: float = Field(default=0.0, ge=0.0, le=600.0)
+    # a yielding mover pauses while an agent is near it; one that does not yield keeps going
+    yields: bool = True
+
+
+class DroneSpec(_Model):
+    """The drone's speed and acceleration limits, where a layout asks for a more agile
+    drone than the default (docs/DESIGN.md, "Scenarios")."""
+
+    max_speed: float = Field(default=0.45, gt=0.0, le=2.0)
+    max_accel: float = Field(default=0.8, gt=0.0, le=5.0)
+
+
+class SensorSpec(_Model):
+    """Degraded sensing: range noise and dropped returns of the robot's lidar, and the age
+    of the poses the agents act on."""
+
+    lidar_noise_m: float = Field(default=0.0, ge=0.0, le=0.2)
+    lidar_dropout: float = Field(default=0.0, ge=0.0, le=0.5)
+    pose_latency_s: float = Field(default=0.0, ge=0.0, le=0.5)
 
 
 class Scenario(_Model):
@@ -133,6 +160,10 @@ class Scenario(_Model):
     time_limit_s: float = Field(default=60.0, gt=0.0)
     obstacles: list[ObstacleSpec] = Field(default=[], max_length=MAX_OBSTACLES)
     movers: list[MoverSpec] = Field(default=[], max_length=MAX_MOVERS)
+    # the stress family that drew this layout (None for the six paper families and files)
+    suite: str | None = Field(default=None, max_length=MAX_NAME_CHARS)
+    drone: DroneSpec | None = None
+    sensors: SensorSpec | None = None
 
     @property
     def arena_geom(self) -> Arena:
@@ -266,7 +297,7 @@ def validate(scenario: Scenario, footprint: Footprint | None = None) -> Scenario
         spec = next(o for o in scenario.obstacles if o.name == mv.obstacle)
         if spec.kind != "short":
             raise _err(f"{field}.obstacle", "only short obstacles move")
-        lo, hi = MOVER_SPEED_RANGE
+        lo, hi = MOVER_SPEED_RANGE if mv.yields else FAST_MOVER_SPEED_RANGE
         if not (lo - 1e-9 <= mv.speed <= hi + 1e-9):
             raise _err(f"{field}.speed", f"must be {lo} to {hi} m/s, got {mv.speed}")
         for j, p in enumerate(mv.path):
