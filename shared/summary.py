@@ -55,6 +55,13 @@ class RunSummary(BaseModel):
     robot_path_m: float
     # largest distance of a robot sample from the drone's xy polyline [m]
     max_deviation_m: float
+    # RMS jerk of the robot's horizontal motion [m/s^3]
+    rms_jerk_mps3: float
+    # distance between the robot and its impedance reference x_ref, RMS and largest [m]
+    formation_rms_m: float
+    formation_max_m: float
+    # control periods with the robot's clearance under 0.10 m
+    near_misses: int
     # smallest distance between an agent's collision shape and any obstacle or wall [m]
     min_clearance_m: float
     safety_interventions: int

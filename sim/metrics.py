@@ -4,6 +4,13 @@
   control rate, from the moment the drone first reaches cruise altitude to the end.
 * Deviation: for each robot sample, the horizontal distance to the nearest point of
   the drone's xy polyline; ``max_deviation_m`` is the largest.
+* Smoothness: the RMS jerk of the robot [m/s^3], the third derivative of its horizontal
+  position, from its measured velocity at the control rate (a 12-period moving average,
+  0.25 s at 48 Hz, takes out the contact chatter of the wheels, then two finite
+  differences).
+* Tracking: the formation error, the distance between the robot and its impedance
+  reference x_ref, as RMS and largest [m].
+* Near misses: control periods in which the robot's clearance was under 0.10 m.
 
 Statistics over many runs live in ``evaluation.stats``.
 
@@ -54,3 +61,32 @@ def max_deviation(robot_xy: FloatArray, drone_xy: FloatArray) -> float:
     if len(robot_xy) == 0 or len(drone_xy) == 0:
         return 0.0
     return float(np.max(point_to_polyline(robot_xy, drone_xy)))
+
+
+# a clearance under this is a near miss [m]
+NEAR_MISS_M = 0.10
+# the moving average taken of the velocity before it is differentiated [control periods]
+JERK_SMOOTHING = 12
+
+
+def rms(values: list[float] | FloatArray) -> float:
+    """Root mean square of a sequence (0 for an empty one)."""
+    v = np.asarray(values, dtype=float)
+    return float(np.sqrt(np.mean(v * v))) if v.size else 0.0
+
+
+def rms_jerk(vel_xy: FloatArray, dt: float, smoothing: int = JERK_SMOOTHING) -> float:
+    """RMS jerk [m/s^3] of a horizontal velocity sampled every ``dt`` seconds (N, 2)."""
+    v = np.asarray(vel_xy, dtype=float).reshape(-1, 2)
+    if len(v) < smoothing + 2:
+        return 0.0
+    kernel = np.ones(smoothing) / smoothing
+    smooth = np.column_stack([np.convolve(v[:, i], kernel, mode="valid") for i in range(2)])
+    jerk = np.diff(smooth, n=2, axis=0) / (dt * dt)
+    return float(np.sqrt(np.mean(np.sum(jerk * jerk, axis=1))))
+
+
+def near_misses(clearance: list[float] | FloatArray, threshold: float = NEAR_MISS_M) -> int:
+    """Control periods whose clearance [m] was under ``threshold``."""
+    c = np.asarray(clearance, dtype=float)
+    return int(np.count_nonzero(c < threshold))

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -24,7 +25,7 @@ from agents.robot.agent import RobotAgent, RobotAgentConfig, RobotCommand
 from shared.geometry import norm2
 from shared.params import TABLE_I, ActiveParams, resolve_params
 from shared.summary import RunSummary
-from sim.metrics import max_deviation, path_length
+from sim.metrics import max_deviation, near_misses, path_length, rms, rms_jerk
 from sim.physics.world import World, WorldConfig
 from sim.scenarios.spec import Scenario
 
@@ -40,6 +41,50 @@ class RunConfig:
     stop_on_success: bool = True
     # samples within this of the cruise altitude count as "at cruise" [m]
     cruise_tolerance: float = 0.05
+    # the robot's follower: "impedance" (the method) or "dwb" (a dynamic-window local planner
+    # following the drone's ground track, the baseline of docs/EVALUATION.md)
+    follower: str = "impedance"
+
+    def __post_init__(self) -> None:
+        if self.follower not in FOLLOWERS:
+            raise ValueError(
+                f"follower must be one of {', '.join(FOLLOWERS)}, got {self.follower!r}"
+            )
+
+
+FOLLOWERS: tuple[str, ...] = ("impedance", "dwb")
+
+
+def make_follower(
+    kind: str,
+    cfg: RobotAgentConfig,
+    active: ActiveParams,
+    goal: np.ndarray,
+    arena: Any,
+    tall: list[Any],
+) -> Any:
+    """The robot's agent for ``kind`` (see ``RunConfig.follower``)."""
+    if kind == "dwb":
+        from agents.robot.local_planner import DwbFollower
+
+        return DwbFollower(cfg, active, goal, arena, tall)
+    return RobotAgent(cfg, active, goal, arena, tall)
+
+
+def for_scenario(cfg: RunConfig, scenario: Scenario) -> RunConfig:
+    """``cfg`` with what the scenario asks of the vehicles and sensors: an agile drone's
+    limits, degraded lidar (noise, dropped returns)."""
+    if scenario.drone is not None:
+        apf = replace(
+            cfg.drone.apf, v_max=scenario.drone.max_speed, a_max=scenario.drone.max_accel
+        )
+        cfg = replace(cfg, drone=replace(cfg.drone, apf=apf))
+    if scenario.sensors is not None:
+        s = scenario.sensors
+        noise = max(cfg.world.lidar.noise_std, s.lidar_noise_m)
+        lidar = replace(cfg.world.lidar, noise_std=noise, dropout=s.lidar_dropout)
+        cfg = replace(cfg, world=replace(cfg.world, lidar=lidar))
+    return cfg
 
 
 def make_config(
@@ -123,6 +168,11 @@ class RunTrace:
         self.success = False
         self.stuck = False
         self.time_to_goal: float | None = None
+        # per control period, in the same window: the robot's velocity [m/s] (2,), its
+        # distance to the impedance reference [m], its clearance [m]
+        self.robot_vel: list[list[float]] = []
+        self.formation: list[float] = []
+        self.clearance: list[float] = []
 
     def observe(
         self, t: float, drone_pos_w: np.ndarray, robot_pos_w: np.ndarray, collisions: int
@@ -144,6 +194,19 @@ class RunTrace:
             return True
         return False
 
+    def track(self, robot_vel_w: Any, robot_pos_w: Any, x_ref: Any, clearance: float) -> None:
+        """What smoothness, tracking and near misses are computed from, one sample per
+        control period (once the window is open). ``x_ref`` may be None (no command yet)."""
+        if not self.window_open:
+            return
+        v = np.asarray(robot_vel_w, dtype=float)
+        self.robot_vel.append([float(v[0]), float(v[1])])
+        if x_ref is not None:
+            ref = np.asarray(x_ref, dtype=float)
+            pos = np.asarray(robot_pos_w, dtype=float)
+            self.formation.append(math.hypot(float(ref[0] - pos[0]), float(ref[1] - pos[1])))
+        self.clearance.append(float(clearance))
+
     def summary(
         self,
         sc: Scenario,
@@ -154,6 +217,7 @@ class RunTrace:
         active: ActiveParams,
     ) -> RunSummary:
         sim_t = world.t
+        dt = world.dt_control
         d_xy = np.array(self.drone_xy).reshape(-1, 2)
         r_xy = np.array(self.robot_xy).reshape(-1, 2)
         if self.success:
@@ -173,6 +237,10 @@ class RunTrace:
             "drone_path_m": round(path_length(d_xy), 4),
             "robot_path_m": round(path_length(r_xy), 4),
             "max_deviation_m": round(max_deviation(r_xy, d_xy), 4),
+            "rms_jerk_mps3": round(rms_jerk(np.array(self.robot_vel).reshape(-1, 2), dt), 4),
+            "formation_rms_m": round(rms(self.formation), 4),
+            "formation_max_m": round(max(self.formation, default=0.0), 4),
+            "near_misses": near_misses(self.clearance),
             "min_clearance_m": round(
                 min(float(world.min_clearance), self.cfg.world.clearance_range), 4
             ),
@@ -202,7 +270,7 @@ class Runner:
         live: Any = None,
     ) -> None:
         self.scenario = scenario
-        self.cfg = cfg or make_config()
+        self.cfg = for_scenario(cfg or make_config(), scenario)
         self.active = active
         seed = scenario.seed if noise_seed is None else noise_seed
         self.world = World(scenario, self.cfg.world, gui=gui, noise_seed=seed or 0)
@@ -211,7 +279,11 @@ class Runner:
         goal = np.array([scenario.goal.x, scenario.goal.y])
         start = np.array([scenario.start.x, scenario.start.y])
         self.drone = DroneAgent(self.cfg.drone, arena, tall, goal, start)
-        self.robot = RobotAgent(self.cfg.robot, active, goal, arena, tall)
+        self.robot = make_follower(self.cfg.follower, self.cfg.robot, active, goal, arena, tall)
+        sensors = scenario.sensors
+        # the poses the agents act on are this many control periods old
+        self._lag = round((sensors.pose_latency_s if sensors else 0.0) * self.cfg.world.control_hz)
+        self._history: deque[tuple[Any, Any]] = deque(maxlen=self._lag + 1)
         self.goal = goal
         self.record_path = Path(record) if record else None
         # a sim.records.live.LiveView: the record's channels streamed as the run goes, at real time
@@ -253,13 +325,15 @@ class Runner:
             if trace.observe(t, ds.pos_w, rs.pos_w, world.collisions) and cfg.stop_on_success:
                 break
             scan = world.scan() if world.lidar_due() else None
-            plan = self.drone.tick(t, ds.pos_w, rs.pos_w)
+            sds, srs, scan = self._sensed(ds, rs, scan)
+            plan = self.drone.tick(t, sds.pos_w, srs.pos_w)
             # The robot uses the plan the drone published on the previous tick: that is
             # what it has in hand over the bus too, so sim and the distributed stack
             # compute the same thing.
             cmd = self.robot.tick(
-                t, rs.pos_w, rs.yaw, rs.vel_w, ds.pos_w[:2], ds.vel_w[:2], scan, prev_path
+                t, srs.pos_w, srs.yaw, srs.vel_w, sds.pos_w[:2], sds.vel_w[:2], scan, prev_path
             )
+            trace.track(rs.vel_w, rs.pos_w, cmd.x_ref, world.robot_clearance)
             prev_path = plan.path_w
             world.set_drone_target(plan.target_w, plan.velocity_w, 0.0)
             world.set_robot_wheels(cmd.wheel_left, cmd.wheel_right)
@@ -280,6 +354,17 @@ class Runner:
             time.perf_counter() - wall0,
             self.active,
         )
+
+    def _sensed(self, ds: Any, rs: Any, scan: Any) -> tuple[Any, Any, Any]:
+        """The drone's and the robot's states as the agents see them (``pose_latency_s`` old
+        under degraded sensing), and the scan stamped with the pose the robot believes in."""
+        if not self._lag:
+            return ds, rs, scan
+        self._history.append((ds, rs))
+        old_ds, old_rs = self._history[0]
+        if scan is not None:
+            scan = replace(scan, origin_w=np.asarray(old_rs.pos_w)[:2].copy(), yaw=old_rs.yaw)
+        return old_ds, old_rs, scan
 
     def _record(
         self, rec: Any, t: float, ds: Any, rs: Any, plan: Any, cmd: RobotCommand, scanned: bool

@@ -84,7 +84,17 @@ class World:
         for mv in scenario.movers:
             path = np.array(mv.path, dtype=float)
             ob = self.obstacles[mv.obstacle]
-            self.movers.append(Mover(mv.obstacle, self.bodies[mv.obstacle], path, mv.speed))
+            self.movers.append(
+                Mover(
+                    mv.obstacle,
+                    self.bodies[mv.obstacle],
+                    path,
+                    mv.speed,
+                    mode=mv.mode,
+                    wait_s=mv.start_s,
+                    yields=mv.yields,
+                )
+            )
             self._place(self.bodies[mv.obstacle], path[0], ob)
             self._positions[mv.obstacle] = path[0].copy()
         self.robot = self._make_robot()
@@ -102,6 +112,8 @@ class World:
         self.collisions = 0
         self.collision_log: list[tuple[float, str, str]] = []
         self.min_clearance = math.inf
+        # the robot's clearance over the last control period [m], capped at clearance_range
+        self.robot_clearance = self.cfg.clearance_range
         self.appearance: Appearance | None = None
         self._camera: Any = None
         self._settle_robot()
@@ -311,6 +323,8 @@ class World:
         hit = ranges < lc.max_range
         if lc.noise_std > 0:
             ranges = np.where(hit, ranges + self.rng.normal(0.0, lc.noise_std, len(a)), ranges)
+        if lc.dropout > 0:
+            hit &= self.rng.random(len(a)) >= lc.dropout
         ranges = np.where(hit, np.clip(ranges, 0.0, lc.max_range * 0.999), lc.max_range)
         return Scan(
             self.t, st.pos_w.copy(), st.yaw, self._lidar_angles.copy(), ranges, lc.max_range
@@ -345,6 +359,7 @@ class World:
             self.drone.body_id: self.cfg.quad.collision_radius + rng,
         }
         arena = self.scenario.arena_geom
+        self.robot_clearance = rng
         for body, xy in ((self.robot, robot_xy), (self.drone.body_id, drone_xy)):
             others = [
                 b
@@ -357,23 +372,22 @@ class World:
             for near in others:
                 for cp in p.getClosestPoints(body, near, rng, physicsClientId=c):
                     self.min_clearance = min(self.min_clearance, float(cp[8]))
+                    if body == self.robot:
+                        self.robot_clearance = min(self.robot_clearance, float(cp[8]))
 
     def _move_obstacles(self, dt: float) -> None:
         c = self.client
         for m in self.movers:
-            close = p.getClosestPoints(
-                m.body, self.robot, self.cfg.mover_pause_m, physicsClientId=c
-            ) or p.getClosestPoints(
-                m.body, self.drone.body_id, self.cfg.mover_pause_m, physicsClientId=c
-            )
-            m.paused = bool(close)
-            if m.paused:
-                continue
-            m.s += m.direction * m.speed * dt
-            if m.s >= m.length:
-                m.s, m.direction = 2 * m.length - m.s, -1.0
-            elif m.s <= 0.0:
-                m.s, m.direction = -m.s, 1.0
+            if m.yields:
+                close = p.getClosestPoints(
+                    m.body, self.robot, self.cfg.mover_pause_m, physicsClientId=c
+                ) or p.getClosestPoints(
+                    m.body, self.drone.body_id, self.cfg.mover_pause_m, physicsClientId=c
+                )
+                m.paused = bool(close)
+                if m.paused:
+                    continue
+            m.advance(dt)
             self._place(m.body, m.position(), self.obstacles[m.name])
             self._positions[m.name] = m.position()
 

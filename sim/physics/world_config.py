@@ -30,6 +30,8 @@ class LidarConfig:
     rate_hz: int = 12
     # range noise standard deviation [m]
     noise_std: float = 0.01
+    # share of returns dropped (reported as no return) [-]
+    dropout: float = 0.0
     # height of the beams above the floor [m]
     height: float = LIDAR_HEIGHT_M
     # "analytic": cast against the obstacle footprints in numpy (sim.physics.lidar, same
@@ -116,6 +118,28 @@ class Mover:
     s: float = 0.0
     direction: float = 1.0
     paused: bool = False
+    # "shuttle" (back and forth) or "once" (to the last waypoint, then it stands)
+    mode: str = "shuttle"
+    # it waits this long at its first waypoint [s]; counts down
+    wait_s: float = 0.0
+    # pauses while an agent is near
+    yields: bool = True
+
+    def advance(self, dt: float) -> None:
+        """Move ``dt`` seconds along the path (after the initial wait)."""
+        if self.wait_s > 0.0:
+            self.wait_s -= dt
+            if self.wait_s >= 0.0:
+                return
+            dt, self.wait_s = -self.wait_s, 0.0
+        length = self.length
+        self.s += self.direction * self.speed * dt
+        if self.mode == "once":
+            self.s = min(self.s, length)
+        elif self.s >= length:
+            self.s, self.direction = 2 * length - self.s, -1.0
+        elif self.s <= 0.0:
+            self.s, self.direction = -self.s, 1.0
 
     @property
     def length(self) -> float:
