@@ -75,9 +75,7 @@ def for_scenario(cfg: RunConfig, scenario: Scenario) -> RunConfig:
     """``cfg`` with what the scenario asks of the vehicles and sensors: an agile drone's
     limits, degraded lidar (noise, dropped returns)."""
     if scenario.drone is not None:
-        apf = replace(
-            cfg.drone.apf, v_max=scenario.drone.max_speed, a_max=scenario.drone.max_accel
-        )
+        apf = replace(cfg.drone.apf, v_max=scenario.drone.max_speed, a_max=scenario.drone.max_accel)
         cfg = replace(cfg, drone=replace(cfg.drone, apf=apf))
     if scenario.sensors is not None:
         s = scenario.sensors

@@ -20,7 +20,8 @@ from sim.scenarios import (
     load_scenario,
     parse_scenario,
 )
-from sim.scenarios.generate import K_CRUISE, generate, oracle_drone_path
+from sim.scenarios.generate import SHORT_OFFSET_M, generate, oracle_drone_path
+from sim.scenarios.solvable import solve
 
 FAMILY_COUNTS = {  # (tall range, short range, moving at least)
     "I": ((1, 1), (1, 1), 0),
@@ -93,23 +94,31 @@ def test_bad_scenarios_are_refused_naming_the_field(mutate, field: str) -> None:
     assert str(err.value).startswith(field), str(err.value)
 
 
-def test_a_mover_that_closes_every_corridor_is_refused() -> None:
+def test_a_mover_that_closes_every_way_is_refused() -> None:
+    """A crate that drives into the only corridor and parks there leaves no way through;
+    one that parks clear of it, or that only sweeps across it, does."""
     data = _base()
-    data["arena"] = {"x_min": -4.5, "x_max": 4.5, "y_min": -1.5, "y_max": 1.5}
+    data["arena"] = {"x_min": -4.5, "x_max": 4.5, "y_min": -1.1, "y_max": 1.1}
     data["obstacles"] = [
         {
             "name": "crate",
             "kind": "short",
             "shape": "box",
-            "center": [0.0, 0.0],
-            "size": [0.3, 0.3],
+            "center": [0.0, -0.8],
+            "size": [0.35, 0.35],
             "height": 0.3,
         }
     ]
-    data["movers"] = [{"obstacle": "crate", "path": [[0.0, -1.2], [0.0, 1.2]], "speed": 0.2}]
-    with pytest.raises(ScenarioError, match="^movers: no corridor"):
+    data["movers"] = [
+        {"obstacle": "crate", "path": [[0.0, -0.7], [0.0, 0.0]], "speed": 0.3, "mode": "once"}
+    ]
+    with pytest.raises(ScenarioError, match="^movers: no way"):
         parse_scenario(data)
-    data["movers"] = [{"obstacle": "crate", "path": [[0.0, -1.2], [0.0, 0.2]], "speed": 0.2}]
+    data["movers"] = [
+        {"obstacle": "crate", "path": [[0.0, -0.7], [0.0, -0.6]], "speed": 0.3, "mode": "once"}
+    ]
+    assert parse_scenario(data).movers
+    data["movers"] = [{"obstacle": "crate", "path": [[0.0, -0.7], [0.0, 0.7]], "speed": 0.2}]
     assert parse_scenario(data).movers
 
 
@@ -138,9 +147,9 @@ def test_seeded_layouts_are_deterministic_and_differ_by_seed(name: str) -> None:
 
 @pytest.mark.parametrize("name", SCENARIO_NAMES)
 def test_seeded_layouts_follow_the_family_and_the_solvability_rule(name: str) -> None:
-    """Counts per docs/DESIGN.md ("Scenarios"); each short obstacle's offset from the oracle
-    drone path is at least r_o + half-width + 0.1 - k_cruise * f_coeff * r_imp (docs/DESIGN.md,
-    "Scenarios")."""
+    """Counts per docs/DESIGN.md ("Scenarios"); each short obstacle lies within the family's
+    offset range of the drone's route, and the space-time check finds a way through with
+    0.05 m of clearance."""
     fp = Footprint()
     for seed in range(3):
         sc = generate(name, seed)
@@ -150,12 +159,20 @@ def test_seeded_layouts_follow_the_family_and_the_solvability_rule(name: str) ->
         start, goal = np.array([sc.start.x, sc.start.y]), np.array([sc.goal.x, sc.goal.y])
         path = oracle_drone_path(sc.arena_geom, sc.tall(), start, goal, fp)
         assert path is not None
-        f = TABLE_I[sc.family].f_coeff
         for ob in sc.short():
             _, foot, _ = project_on_polyline(ob.center_w, path)
-            e_o = float(np.linalg.norm(ob.center_w - foot))
-            r_imp = influence_radius(ob.radius, fp, 0.3)
-            assert e_o >= ob.radius + fp.half_width + 0.1 - K_CRUISE * f * r_imp - 1e-6
+            assert float(np.linalg.norm(ob.center_w - foot)) <= SHORT_OFFSET_M[1] + 1e-6
+        assert solve(sc, fp, clearance=0.05).ok
+
+
+def test_the_generators_read_no_parameter_row() -> None:
+    """Layouts are drawn from geometry alone: no generator module imports or names a row of
+    Table I (docs/DESIGN.md, "Scenarios")."""
+    root = Path(__file__).resolve().parents[1] / "sim" / "scenarios"
+    for name in ("generate.py", "stress.py", "solvable.py"):
+        text = (root / name).read_text()
+        for word in ("TABLE_I", "shared.params", "f_coeff", "ImpedanceParams"):
+            assert word not in text, f"{name} names {word}"
 
 
 def test_seed_must_be_non_negative() -> None:

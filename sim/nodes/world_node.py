@@ -394,6 +394,7 @@ class WorldNode:
             else:
                 self._apply(time.monotonic())
             cmd = self.command.get()
+            trace.track(rs.vel_w, rs.pos_w, None if cmd is None else cmd.x_ref, w.robot_clearance)
             if cmd is not None and cmd.stuck and (not lockstep or cmd.tick == tick):
                 trace.stuck = True
                 logger.warning("robot reports itself stuck at t=%.1f s", t)

@@ -19,6 +19,7 @@ from sim.scenarios.spec import (
     FAMILY_OF,
     SCENARIO_DIR,
     SCENARIO_NAMES,
+    STRESS_NAMES,
     ArenaSpec,
     MoverSpec,
     ObstacleSpec,
@@ -36,6 +37,7 @@ __all__ = [
     "FAMILY_OF",
     "SCENARIO_DIR",
     "SCENARIO_NAMES",
+    "STRESS_NAMES",
     "ArenaSpec",
     "MoverSpec",
     "ObstacleSpec",
@@ -55,10 +57,17 @@ __all__ = [
 def load_scenario(
     name: str, seed: int | None = None, footprint: Footprint | None = None
 ) -> Scenario:
-    """A scenario by name (``case1``..``case6``, or a path to a YAML file).
+    """A scenario by name (``case1``..``case6``, a stress family with ``seed``, or a path to
+    a YAML file).
 
     With ``seed`` the name picks a random layout of that family instead.
     """
+    if name in STRESS_NAMES:
+        if seed is None:
+            raise ScenarioError(
+                f"--seed: the stress family {name!r} has no fixed layout; give --seed N"
+            )
+        return generate(name, seed, footprint)
     if name not in SCENARIO_NAMES:
         path = Path(name)
         if path.suffix in (".yaml", ".yml") and path.exists():
@@ -67,7 +76,7 @@ def load_scenario(
             return load_scenario_file(path, footprint)
         raise ScenarioError(
             f"scenario: unknown name {name!r}; expected one of "
-            f"{', '.join(SCENARIO_NAMES)} or a .yaml file"
+            f"{', '.join((*SCENARIO_NAMES, *STRESS_NAMES))} or a .yaml file"
         )
     if seed is None:
         return load_scenario_file(SCENARIO_DIR / f"{name}.yaml", footprint)

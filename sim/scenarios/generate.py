@@ -1,42 +1,53 @@
 """Seeded random layouts of each scenario family (docs/DESIGN.md, "Scenarios").
 
-``generate("case3", seed=7)`` draws a layout of family III. The same name and seed
-give the same layout on any machine (numpy's PCG64 stream from a SeedSequence of the
-family and the seed, and only IEEE-754 arithmetic after it).
+``generate("case3", seed=7)`` draws a layout of family III; ``generate("cross", 20_001)``
+one of the stress family ``cross`` (``sim.scenarios.stress``). The same name and seed give
+the same layout on any machine (numpy's PCG64 stream from a SeedSequence of the name and the
+seed, and only IEEE-754 arithmetic after it).
 
-A layout is built in three steps: the course and the tall obstacles for the family;
-the drone's oracle path over them, rolled out with the real APF planner (pure
-kinematics, no physics); then the short obstacles along that path. Each short
-obstacle sits at a lateral offset ``e_o`` from the drone path with::
+Layouts never depend on a parameter row of Table I. A layout is drawn in three steps:
 
-    e_o >= r_o + half_width + 0.1 m - k_cruise * f_coeff * r_imp
+1. the course (a straight line from start to goal, 5 to 7.5 m) and the tall obstacles
+   beside or across it, from the family's distributions;
+2. the drone's likely route over them, rolled out with the drone's own planner (APF, pure
+   kinematics, no physics): the robot follows the drone, so that is where short obstacles
+   matter;
+3. the short obstacles, each at an arc length along that route and a lateral offset from it
+   drawn from the family's distributions (by default the offset of the obstacle's centre is
+   uniform on [0, 0.9] m, either side with equal chance: some sit on the route, some
+   beside it).
 
-so the obstacle link alone clears it at the robot's cruise speed (``k_cruise`` = 0.8 is
-the cruise speed's share of ``v_nominal`` with a margin, since k_impF = f_coeff * |v| /
-v_nominal: the drone cruises at 0.45 m/s, the robot's v_nominal is 0.5 m/s), plus a
-sampled extra of 0.08 to 0.2 m. The first short obstacle sits at least 3.4 m along the
-route, so the robot is at cruise speed when its link forms. Links of obstacles on
-opposite sides are kept from overlapping (they would cancel), the deflected path keeps
-the robot's half-diagonal plus 0.05 m from tall obstacles and walls, and the whole
-scenario must pass ``sim.scenarios.spec.validate`` (a corridor for the footprint, movers
-included). A draw that fails a check is thrown away and the next one is drawn from the
-same stream.
+Plain geometric rules keep a draw sensible: obstacles stay clear of the start, the goal,
+the walls and each other, and the first short obstacle is at least ``START_ZONE_M`` along
+the route. Then an independent check that is not the method, a space-time search for the
+robot's footprint with at least 0.05 m of clearance at every moment, movers included
+(``sim.scenarios.solvable``), must find a way from start to goal; a draw that fails any rule
+or the check is thrown away and the next is drawn from the same stream. Whether a row of
+Table I suits a layout is what the evaluation measures.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from agents.drone.agent import berth_for
 from agents.drone.apf import ApfConfig, ApfPlanner
-from agents.robot.obstacle_links import influence_radius, project_on_polyline
+from agents.robot.obstacle_links import project_on_polyline
 from shared.geometry import Arena, FloatArray, Footprint, Obstacle2D
-from shared.params import TABLE_I
-from sim.scenarios.spec import FAMILY_OF, SCENARIO_NAMES, Scenario, ScenarioError, validate
+from sim.scenarios.solvable import solve
+from sim.scenarios.spec import (
+    FAMILY_OF,
+    SCENARIO_NAMES,
+    STRESS_NAMES,
+    Scenario,
+    ScenarioError,
+    validate_static,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -53,26 +64,31 @@ class FamilySpec:
     narrow: bool = False
 
 
-# Course lengths leave the robot room to reach cruise speed before its first link forms
-# (about 3.4 m of route: the look-ahead r_imp + v t_s is over 2 m) and to come back
-# onto the route before the goal.
 FAMILIES: dict[str, FamilySpec] = {
     "I": FamilySpec((1, 1), (1, 1), 0, (5.0, 6.0)),
     "II": FamilySpec((2, 2), (1, 1), 0, (5.0, 6.0)),
-    "III": FamilySpec((1, 1), (2, 2), 0, (6.2, 7.0)),
-    "IV": FamilySpec((1, 1), (2, 2), 1, (6.2, 7.0)),
+    "III": FamilySpec((1, 1), (2, 2), 0, (6.0, 7.0)),
+    "IV": FamilySpec((1, 1), (2, 2), 1, (6.0, 7.0)),
     "V": FamilySpec((3, 4), (0, 1), 0, (5.0, 6.0), narrow=True),
-    "VI": FamilySpec((0, 1), (3, 3), 0, (7.3, 7.5)),
+    "VI": FamilySpec((0, 1), (3, 3), 0, (7.0, 7.5)),
 }
 # Generated layouts use a 10 m x 7 m hall: inside the camera's 10.8 m x 8.1 m view.
 GENERATED_ARENA = Arena(-5.0, 5.0, -3.5, 3.5)
-# the first short obstacle is at least this far along the route [m]
-FIRST_SHORT_S = 3.4
-# the cruise speed's share of v_nominal assumed for k_impF, with a margin [-]
-K_CRUISE = 0.8
+# no short obstacle in the first this much of the route [m]: a clear start zone
+START_ZONE_M = 3.0
+# nor in the last this much [m]
+GOAL_ZONE_M = 1.3
+# the lateral offset of a short obstacle's centre from the drone's route [m]
+SHORT_OFFSET_M = (0.0, 0.9)
+# short obstacles along the route stay this far apart (arc length) [m]
+SHORT_SPACING_M = 1.0
 # tall obstacles (racks, pillars) stand at least this far apart, footprint to footprint [m]:
 # two racks cannot interpenetrate, and two that touch look like one from the ceiling camera
 TALL_GAP_M = 0.3
+# the smallest gap between a short obstacle's footprint and a tall one's, or another short's
+SHORT_GAP_M = 0.3
+# the robot's clearance the solvability check asks for at every moment [m]
+SOLVE_CLEARANCE_M = 0.05
 
 
 def _boundary(ob: Obstacle2D, n: int = 24) -> FloatArray:
@@ -104,10 +120,19 @@ def oracle_drone_path(
     footprint: Footprint,
     dt: float = 1.0 / 48.0,
     limit_s: float = 60.0,
+    v_max: float | None = None,
+    a_max: float | None = None,
 ) -> FloatArray | None:
     """The drone's planned path (N, 2) with the default planner, or None if it stalls."""
     berth = berth_for(footprint)
-    cfg = ApfConfig(berth=berth, wall_berth=berth, d_safe=max(ApfConfig().d_safe, berth + 0.3))
+    base = ApfConfig()
+    cfg = ApfConfig(
+        berth=berth,
+        wall_berth=berth,
+        d_safe=max(base.d_safe, berth + 0.3),
+        v_max=v_max or base.v_max,
+        a_max=a_max or base.a_max,
+    )
     planner = ApfPlanner(cfg, arena, tall, goal, start)
     pts = [planner.target[:2].copy()]
     for _ in range(int(limit_s / dt)):
@@ -118,41 +143,126 @@ def oracle_drone_path(
     return None
 
 
-def _rand_tall(rng: np.random.Generator, name: str, center: FloatArray) -> Obstacle2D:
+def rand_tall(rng: np.random.Generator, name: str, center: FloatArray) -> Obstacle2D:
     height = float(rng.uniform(1.6, 2.5))
     if rng.random() < 0.35:
+        r = float(rng.uniform(0.15, 0.3))
         return Obstacle2D(
-            name,
-            "tall",
-            "cylinder",
-            (float(center[0]), float(center[1])),
-            (r := float(rng.uniform(0.15, 0.3)), r),
-            height,
+            name, "tall", "cylinder", (float(center[0]), float(center[1])), (r, r), height
         )
     size = (float(rng.uniform(0.2, 0.55)), float(rng.uniform(0.15, 0.3)))
     yaw = float(rng.choice([0.0, math.pi / 2])) + float(rng.normal(0.0, 0.1))
     return Obstacle2D(name, "tall", "box", (float(center[0]), float(center[1])), size, height, yaw)
 
 
-def _rand_short(rng: np.random.Generator, name: str) -> Obstacle2D:
+def rand_short(
+    rng: np.random.Generator, name: str, half: tuple[float, float] = (0.08, 0.22)
+) -> Obstacle2D:
     height = float(rng.uniform(0.2, 0.5))
     if rng.random() < 0.3:
-        r = float(rng.uniform(0.1, 0.22))
+        r = float(rng.uniform(half[0] + 0.02, half[1]))
         return Obstacle2D(name, "short", "cylinder", (0.0, 0.0), (r, r), height)
-    size = (float(rng.uniform(0.08, 0.22)), float(rng.uniform(0.08, 0.22)))
+    size = (float(rng.uniform(*half)), float(rng.uniform(*half)))
     return Obstacle2D(
         name, "short", "box", (0.0, 0.0), size, height, float(rng.uniform(-math.pi, math.pi))
     )
 
 
-def _place_tall(
-    rng: np.random.Generator, spec: FamilySpec, start: FloatArray, goal: FloatArray
-) -> list[Obstacle2D]:
+@dataclass
+class Course:
+    """A drawn course: start, goal, tall obstacles and the drone's likely route over them."""
+
+    arena: Arena
+    start: FloatArray
+    goal: FloatArray
+    heading: float
+    tall: list[Obstacle2D]
+    path: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    s_cum: FloatArray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def total(self) -> float:
+        return float(self.s_cum[-1])
+
+    @property
+    def axis(self) -> FloatArray:
+        return np.array([math.cos(self.heading), math.sin(self.heading)])
+
+    def at(self, s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The route's point, unit tangent and left normal at arc length ``s``."""
+        i = min(max(int(np.searchsorted(self.s_cum, s)), 1), len(self.path) - 1)
+        tangent = self.path[i] - self.path[i - 1]
+        tangent = tangent / max(float(np.linalg.norm(tangent)), 1e-9)
+        return self.path[i].copy(), tangent, np.array([-tangent[1], tangent[0]])
+
+
+def draw_line(
+    rng: np.random.Generator, length_range: tuple[float, float], arena: Arena = GENERATED_ARENA
+) -> Course | None:
+    """Start and goal of a straight course across the hall, without obstacles yet."""
+    length = float(rng.uniform(*length_range))
+    heading = float(rng.uniform(-0.35, 0.35)) * (0.25 if length > 7.0 else 1.0)
+    axis = np.array([math.cos(heading), math.sin(heading)])
+    mid = np.array([float(rng.uniform(-0.15, 0.15)), float(rng.uniform(-0.6, 0.6))])
+    start, goal = mid - axis * length / 2, mid + axis * length / 2
+    if not (arena.contains(start, 0.75) and arena.contains(goal, 0.75)):
+        return None
+    return Course(arena, start, goal, heading, [])
+
+
+def route(
+    course: Course, footprint: Footprint, v_max: float | None = None, a_max: float | None = None
+) -> bool:
+    """Check the tall obstacles and roll out the drone's route; False if the draw fails."""
+    tall = course.tall
+    for i, a in enumerate(tall):
+        if any(footprint_gap(a, b) < TALL_GAP_M for b in tall[i + 1 :]):
+            return False
+    for ob in tall:
+        if float(ob.distance(course.start)[0]) < 1.0 or float(ob.distance(course.goal)[0]) < 1.0:
+            return False
+        if not course.arena.contains(ob.center_w, ob.radius + 0.2):
+            return False
+    path = oracle_drone_path(
+        course.arena, tall, course.start, course.goal, footprint, v_max=v_max, a_max=a_max
+    )
+    if path is None:
+        return False
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    course.path = path
+    course.s_cum = np.concatenate([[0.0], np.cumsum(seg)])
+    return True
+
+
+def fits(
+    ob: Obstacle2D,
+    course: Course,
+    others: list[Obstacle2D],
+    gap: float = SHORT_GAP_M,
+    wall_m: float = 0.5,
+) -> bool:
+    """The plain geometric rules for a short obstacle: inside the hall with room to pass,
+    clear of the start and goal, of tall obstacles and of the other short ones."""
+    c = ob.center_w
+    if float(course.arena.wall_distance(c[None, :])[0]) < ob.radius + wall_m:
+        return False
+    if float(np.linalg.norm(c - course.goal)) < ob.radius + 1.0:
+        return False
+    if float(np.linalg.norm(c - course.start)) < ob.radius + 1.5:
+        return False
+    if any(footprint_gap(ob, t) < max(gap, 0.5) for t in course.tall):
+        return False
+    return all(footprint_gap(ob, o) >= gap for o in others)
+
+
+def _place_tall(rng: np.random.Generator, spec: FamilySpec, course: Course) -> None:
     n = int(rng.integers(spec.tall[0], spec.tall[1] + 1))
-    axis = (goal - start) / np.linalg.norm(goal - start)
+    start, goal = course.start, course.goal
+    axis = course.axis
     left = np.array([-axis[1], axis[0]])
     length = float(np.linalg.norm(goal - start))
     out: list[Obstacle2D] = []
+    n_more = n
     if spec.narrow:
         # a passage: two obstacles facing each other across the course, 1.6 to 2.0 m apart
         u = float(rng.uniform(0.35, 0.6)) * length
@@ -161,7 +271,6 @@ def _place_tall(
         for k, sgn in enumerate((1.0, -1.0)):
             size = (float(rng.uniform(0.25, 0.5)), float(rng.uniform(0.15, 0.3)))
             c = start + axis * u + left * (off + sgn * (gap / 2 + size[1]))
-            yaw = math.atan2(axis[1], axis[0])
             out.append(
                 Obstacle2D(
                     f"shelf_{k}",
@@ -170,194 +279,174 @@ def _place_tall(
                     (float(c[0]), float(c[1])),
                     size,
                     float(rng.uniform(1.6, 2.5)),
-                    yaw,
+                    course.heading,
                 )
             )
         n_more = n - 2
-    else:
-        n_more = n
     for k in range(n_more):
         u = float(rng.uniform(0.22, 0.75)) * length
         lat = float(rng.uniform(-0.9, 0.9))
-        out.append(_rand_tall(rng, f"tall_{k}", start + axis * u + left * lat))
-    return out
+        out.append(rand_tall(rng, f"tall_{k}", start + axis * u + left * lat))
+    course.tall = out
 
 
-def _side_clear(
-    path: FloatArray,
-    i0: int,
-    i1: int,
-    shift: FloatArray,
-    tall: list[Obstacle2D],
-    arena: Arena,
-    need: float,
-) -> bool:
-    seg = path[max(i0, 0) : min(i1, len(path))] + shift
-    if len(seg) == 0:
-        return True
-    if float(np.min(arena.wall_distance(seg))) < need:
-        return False
-    return all(float(np.min(ob.distance(seg))) >= need for ob in tall)
+def place_on_route(
+    rng: np.random.Generator,
+    course: Course,
+    ob0: Obstacle2D,
+    others: list[Obstacle2D],
+    placed_s: list[float],
+    offset: tuple[float, float] = SHORT_OFFSET_M,
+    spacing: float = SHORT_SPACING_M,
+    s_range: tuple[float, float] | None = None,
+    tries: int = 30,
+) -> tuple[Obstacle2D, float] | None:
+    """``ob0`` moved to a drawn arc length and lateral offset from the drone's route, within
+    the plain rules; with the arc length it got, or None when no draw fits."""
+    lo, hi = s_range or (START_ZONE_M, course.total - GOAL_ZONE_M)
+    if hi <= lo:
+        return None
+    for _ in range(tries):
+        s = float(rng.uniform(lo, hi))
+        side = float(rng.choice([-1.0, 1.0]))
+        e = float(rng.uniform(*offset))
+        if any(abs(s - s2) < spacing for s2 in placed_s):
+            continue
+        point, _, left = course.at(s)
+        c = point + side * e * left
+        ob = ob0.moved_to((float(c[0]), float(c[1])))
+        if fits(ob, course, others):
+            return ob, s
+    return None
 
 
-def _draw(
-    name: str, family: str, rng: np.random.Generator, footprint: Footprint, seed: int
+def along_route_mover(
+    rng: np.random.Generator, course: Course, ob: Obstacle2D
+) -> dict[str, Any] | None:
+    """A mover of the paper's dynamic case: it slides to and fro along the route, slowly,
+    and yields to the agents."""
+    s, _, _ = project_on_polyline(ob.center_w, course.path)
+    _, tangent, _ = course.at(s)
+    travel = float(rng.uniform(0.4, 1.0))
+    a = ob.center_w - tangent * travel / 2
+    b = ob.center_w + tangent * travel / 2
+    for p_ in (a, b):
+        if any(float(t.distance(p_)[0]) < ob.radius + 0.5 for t in course.tall):
+            return None
+        if not course.arena.contains(p_, ob.radius + 0.3):
+            return None
+    return {
+        "obstacle": ob.name,
+        "path": [[float(a[0]), float(a[1])], [float(b[0]), float(b[1])]],
+        "speed": round(float(rng.uniform(0.1, 0.5)), 3),
+    }
+
+
+def obstacle_dict(o: Obstacle2D) -> dict[str, Any]:
+    return {
+        "name": o.name,
+        "kind": o.kind,
+        "shape": o.shape,
+        "center": [float(o.center[0]), float(o.center[1])],
+        "size": [float(o.size[0]), float(o.size[1])],
+        "height": round(o.height, 3),
+        "yaw": float(o.yaw),
+    }
+
+
+def finish(
+    course: Course,
+    footprint: Footprint,
+    obstacles: list[Obstacle2D],
+    movers: list[dict[str, Any]],
+    **fields: Any,
 ) -> Scenario | None:
-    spec = FAMILIES[family]
-    arena = GENERATED_ARENA
-    length = float(rng.uniform(*spec.course))
-    heading = float(rng.uniform(-0.35, 0.35)) * (0.25 if length > 7.0 else 1.0)
-    axis = np.array([math.cos(heading), math.sin(heading)])
-    mid = np.array([float(rng.uniform(-0.15, 0.15)), float(rng.uniform(-0.6, 0.6))])
-    start, goal = mid - axis * length / 2, mid + axis * length / 2
-    if not (arena.contains(start, 0.75) and arena.contains(goal, 0.75)):
-        return None
-    tall = _place_tall(rng, spec, start, goal)
-    for i, a in enumerate(tall):
-        if any(footprint_gap(a, b) < TALL_GAP_M for b in tall[i + 1 :]):
-            return None
-    for ob in tall:
-        if float(ob.distance(start)[0]) < 1.0 or float(ob.distance(goal)[0]) < 1.0:
-            return None
-        if not arena.contains(ob.center_w, ob.radius + 0.2):
-            return None
-    path = oracle_drone_path(arena, tall, start, goal, footprint)
-    if path is None:
-        return None
-    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    s_cum = np.concatenate([[0.0], np.cumsum(seg)])
-    total = float(s_cum[-1])
-    params = TABLE_I[family]
-    k_cruise = K_CRUISE
-    n_short = int(rng.integers(spec.short[0], spec.short[1] + 1))
-    shorts: list[Obstacle2D] = []
-    placed: list[tuple[float, float]] = []  # (arc length, side)
-    movers: list[dict[str, object]] = []
-    half_diag = footprint.half_diagonal
-    s_lo = FIRST_SHORT_S
-    # A row of three or more goes on one side, 1.1 to 1.4 m apart, so their links
-    # (which overlap at that spacing) add up instead of cancelling; the row is on the
-    # side of the nearer wall, so the robot swerves toward the open hall.
-    row_side = 1.0 if float(np.mean(path[:, 1])) > 0.0 else -1.0
-    for k in range(n_short):
-        ob0 = _rand_short(rng, f"box_{k}")
-        for _try in range(30):
-            if n_short >= 3:
-                s = (
-                    s_lo + float(rng.uniform(0.0, 0.3))
-                    if not placed
-                    else placed[-1][0] + float(rng.uniform(1.1, 1.4))
-                )
-                side = row_side if abs(math.cos(heading)) > 0.7 else float(rng.choice([-1.0, 1.0]))
-                if s > total - 1.3:
-                    break
-            else:
-                s = float(rng.uniform(s_lo, total - 1.3))
-                side = float(rng.choice([-1.0, 1.0]))
-            ok = True
-            for s2, side2 in placed:
-                gap = abs(s - s2)
-                if gap < (1.1 if side == side2 else 3.4):
-                    ok = False
-            if not ok:
-                continue
-            i = int(np.searchsorted(s_cum, s))
-            i = min(max(i, 1), len(path) - 1)
-            tangent = path[i] - path[i - 1]
-            tangent = tangent / max(float(np.linalg.norm(tangent)), 1e-9)
-            left = np.array([-tangent[1], tangent[0]])
-            r_o = ob0.radius
-            r_imp = influence_radius(r_o, footprint, 0.3)
-            e_min = r_o + footprint.half_width + 0.1 - k_cruise * params.f_coeff * r_imp
-            e_o = max(0.08, e_min + float(rng.uniform(0.08, 0.2)))
-            if e_o >= r_imp - 0.02:
-                e_o = float(rng.uniform(r_imp - 0.1, r_imp - 0.02))
-                if e_o < e_min + 0.05:
-                    continue
-            center = path[i] + side * e_o * left
-            deflect = -side * params.f_coeff * r_imp * left
-            # same-side neighbours whose links overlap this one add their deflections
-            stacked = 1 + sum(1 for s2, side2 in placed if side2 == side and abs(s - s2) < 3.4)
-            i0 = int(np.searchsorted(s_cum, s - 3.5))
-            i1 = int(np.searchsorted(s_cum, s + 2.0))
-            if not _side_clear(path, i0, i1, deflect * stacked, tall, arena, half_diag + 0.05):
-                continue
-            ob = ob0.moved_to((float(center[0]), float(center[1])))
-            if any(float(t.distance(ob.center_w)[0]) < r_o + 0.9 for t in tall):
-                continue
-            if float(arena.wall_distance(ob.center_w[None, :])[0]) < r_o + 1.2:
-                continue
-            if (
-                float(np.linalg.norm(ob.center_w - goal)) < 1.2
-                or float(np.linalg.norm(ob.center_w - start)) < 1.5
-            ):
-                continue
-            if len(movers) < spec.moving:
-                travel = float(rng.uniform(0.4, 1.0))
-                a = center - tangent * travel / 2
-                b = center + tangent * travel / 2
-                sa, _, _ = project_on_polyline(a, path)
-                sb, _, _ = project_on_polyline(b, path)
-                if min(sa, sb) < s_lo - 0.4 or max(sa, sb) > total - 1.0:
-                    continue
-                if any(float(t.distance(p_)[0]) < r_o + 0.9 for t in tall for p_ in (a, b)):
-                    continue
-                movers.append(
-                    {
-                        "obstacle": ob.name,
-                        "path": [[float(a[0]), float(a[1])], [float(b[0]), float(b[1])]],
-                        "speed": round(float(rng.uniform(0.1, 0.5)), 3),
-                    }
-                )
-            shorts.append(ob)
-            placed.append((s, side))
-            break
-    if len(shorts) < spec.short[0] or len(movers) < spec.moving:
-        return None
-    obstacles = [
-        {
-            "name": o.name,
-            "kind": o.kind,
-            "shape": o.shape,
-            "center": list(o.center),
-            "size": list(o.size),
-            "height": round(o.height, 3),
-            "yaw": o.yaw,
-        }
-        for o in [*tall, *shorts]
-    ]
+    """The scenario of a draw, kept only when it passes the static checks and the
+    space-time solvability check."""
+    arena = course.arena
     data = {
-        "name": name,
-        "family": family,
-        "seed": seed,
-        "description": f"random layout of family {family} (seed {seed})",
         "arena": {
             "x_min": arena.x_min,
             "x_max": arena.x_max,
             "y_min": arena.y_min,
             "y_max": arena.y_max,
         },
-        "start": {"x": float(start[0]), "y": float(start[1]), "yaw": heading},
-        "goal": {"x": float(goal[0]), "y": float(goal[1])},
+        "start": {
+            "x": float(course.start[0]),
+            "y": float(course.start[1]),
+            "yaw": course.heading,
+        },
+        "goal": {"x": float(course.goal[0]), "y": float(course.goal[1])},
         "time_limit_s": 90.0,
-        "obstacles": obstacles,
+        "obstacles": [obstacle_dict(o) for o in obstacles],
         "movers": movers,
+        **fields,
     }
     try:
-        return validate(Scenario.model_validate(data), footprint)
-    except ScenarioError:
+        sc = validate_static(Scenario.model_validate(data), footprint)
+    except (ScenarioError, ValueError):
         return None
+    if not solve(sc, footprint, clearance=SOLVE_CLEARANCE_M).ok:
+        return None
+    return sc
+
+
+def _draw(
+    name: str, family: str, rng: np.random.Generator, footprint: Footprint, seed: int
+) -> Scenario | None:
+    spec = FAMILIES[family]
+    course = draw_line(rng, spec.course)
+    if course is None:
+        return None
+    _place_tall(rng, spec, course)
+    if not route(course, footprint):
+        return None
+    n_short = int(rng.integers(spec.short[0], spec.short[1] + 1))
+    shorts: list[Obstacle2D] = []
+    placed: list[float] = []
+    for k in range(n_short):
+        got = place_on_route(rng, course, rand_short(rng, f"box_{k}"), shorts, placed)
+        if got is None:
+            return None
+        shorts.append(got[0])
+        placed.append(got[1])
+    movers: list[dict[str, Any]] = []
+    for ob in shorts[: spec.moving]:
+        mv = along_route_mover(rng, course, ob)
+        if mv is None:
+            return None
+        movers.append(mv)
+    return finish(
+        course,
+        footprint,
+        [*course.tall, *shorts],
+        movers,
+        name=name,
+        family=family,
+        seed=seed,
+        description=f"random layout of family {family} (seed {seed})",
+    )
+
+
+def stream(name: str, seed: int) -> np.random.Generator:
+    """The random stream of a name's layouts for ``seed``."""
+    names = (*SCENARIO_NAMES, *STRESS_NAMES)
+    return np.random.default_rng(np.random.SeedSequence([names.index(name), seed]))
 
 
 def generate(name: str, seed: int, footprint: Footprint | None = None) -> Scenario:
     """A random layout of the family that ``name`` stands for, fixed by ``seed``."""
+    if name in STRESS_NAMES:
+        from sim.scenarios.stress import generate_stress
+
+        return generate_stress(name, seed, footprint)
     if name not in SCENARIO_NAMES:
         raise ScenarioError(f"scenario: unknown name {name!r}")
     if seed < 0:
         raise ScenarioError(f"--seed: must be a non-negative integer, got {seed}")
     family = FAMILY_OF[name]
     fp = footprint or Footprint()
-    rng = np.random.default_rng(np.random.SeedSequence([SCENARIO_NAMES.index(name), seed]))
+    rng = stream(name, seed)
     for _ in range(MAX_ATTEMPTS):
         sc = _draw(name, family, rng, fp, seed)
         if sc is not None:

@@ -25,6 +25,8 @@ from shared.params import CASE_IDS
 
 SCENARIO_DIR = Path(__file__).resolve().parent
 SCENARIO_NAMES: tuple[str, ...] = ("case1", "case2", "case3", "case4", "case5", "case6")
+# the stress families (docs/DESIGN.md, "Scenarios"): seeded only, no fixed layout
+STRESS_NAMES: tuple[str, ...] = ("cross", "aisle", "agile", "clutter", "degraded", "mixed")
 FAMILY_OF: dict[str, str] = dict(zip(SCENARIO_NAMES, CASE_IDS, strict=True))
 
 # Heights that make an obstacle tall or short (docs/DESIGN.md, "Frames and units").
@@ -239,7 +241,30 @@ def passable(scenario: Scenario, footprint: Footprint, resolution: float = 0.05)
 
 
 def validate(scenario: Scenario, footprint: Footprint | None = None) -> Scenario:
-    """Check that a scenario can be run; raise ``ScenarioError`` naming the field."""
+    """Check that a scenario can be run; raise ``ScenarioError`` naming the field.
+
+    Besides the checks of :func:`validate_static`, a way from start to goal must be left for
+    the robot: a corridor of its width where nothing moves (:func:`passable`), or, with
+    movers, a way through space and time (``sim.scenarios.solvable``)."""
+    fp = footprint or Footprint()
+    validate_static(scenario, fp)
+    if scenario.movers:
+        from sim.scenarios.solvable import solve  # local: solvable reads this module
+
+        ok = solve(scenario, fp).ok
+    else:
+        ok = passable(scenario, fp)
+    if not ok:
+        field = "movers" if scenario.movers else "obstacles"
+        raise _err(
+            field, f"no way from start to goal is left for the robot ({fp.width:.2f} m wide)"
+        )
+    return scenario
+
+
+def validate_static(scenario: Scenario, footprint: Footprint | None = None) -> Scenario:
+    """The checks of a scenario's parts: the arena, the start and goal, each obstacle (its
+    name, size, height, place) and each mover (its obstacle, speed, waypoints)."""
     fp = footprint or Footprint()
     a = scenario.arena
     if not (a.x_max - a.x_min > 2.0 and a.y_max - a.y_min > 2.0):
@@ -303,11 +328,6 @@ def validate(scenario: Scenario, footprint: Footprint | None = None) -> Scenario
         for j, p in enumerate(mv.path):
             if not arena.contains(np.array(p), 0.0):
                 raise _err(f"{field}.path[{j}]", "waypoint lies outside the arena")
-    if not passable(scenario, fp):
-        field = "movers" if scenario.movers else "obstacles"
-        raise _err(
-            field, f"no corridor from start to goal is left for the robot ({fp.width:.2f} m wide)"
-        )
     return scenario
 
 
