@@ -32,12 +32,14 @@ AddressOpt = Annotated[
 ]
 
 
+def r_of(x: dict[str, Any]) -> str:
+    """A rate with its interval: ``k/n = 0.500 [0.300, 0.700]``."""
+    return f"{x['k']}/{x['n']} = {x['rate']:.3f} [{x['wilson95'][0]:.3f}, {x['wilson95'][1]:.3f}]"
+
+
 def _format_summary(name: str, s: dict[str, Any]) -> str:
     def r(key: str) -> str:
-        x = s[key]
-        return (
-            f"{x['k']}/{x['n']} = {x['rate']:.3f} [{x['wilson95'][0]:.3f}, {x['wilson95'][1]:.3f}]"
-        )
+        return r_of(s[key])
 
     m = s["mean"]
     lines = [
@@ -48,19 +50,28 @@ def _format_summary(name: str, s: dict[str, Any]) -> str:
         f"  mean path      drone {m['drone_path_m']} m, robot {m['robot_path_m']} m",
         f"  mean deviation {m['max_deviation_m']} m, clearance {m['min_clearance_m']} m, "
         f"interventions {m['safety_interventions']}, time to goal {m['time_to_goal_s']} s",
+        f"  smoothness     RMS jerk {m['rms_jerk_mps3']} m/s^3, formation error RMS "
+        f"{m['formation_rms_m']} m (largest {m['formation_max_m']} m), "
+        f"near misses {m['near_misses']}",
     ]
     if "perception" in s:
         p = s["perception"]
         lines.append(
-            f"  perception     {p['k']}/{p['n']} right [{p['wilson95'][0]:.3f}, "
-            f"{p['wilson95'][1]:.3f}], chosen {p['cases']}"
+            f"  perception     right {r_of(p['right'])}, confident but wrong "
+            f"{r_of(p['wrong'])}, fallback {r_of(p['miss'])}; flown {p['cases']}"
         )
     return "\n".join(lines)
 
 
 def eval_trials(
     scenario: Annotated[
-        str, typer.Option("--scenario", "-s", help="A family: case1..case6 (a layout per seed).")
+        str,
+        typer.Option(
+            "--scenario",
+            "-s",
+            help="A family: case1..case6 or a stress family (cross, aisle, agile, clutter, "
+            "degraded, mixed); a layout per seed.",
+        ),
     ],
     trials: Annotated[int, typer.Option("--trials", "-n", help="Trials (seeds).")] = 200,
     workers: WorkersOpt = 1,
@@ -75,6 +86,12 @@ def eval_trials(
             help="impedance (rigid follow instead of the link) or obstacle-links (off).",
         ),
     ] = None,
+    follower: Annotated[
+        str,
+        typer.Option(
+            "--follower", help="impedance (the method) or dwb (the baseline local planner)."
+        ),
+    ] = "impedance",
     seed_start: Annotated[int, typer.Option("--seed-start", help="First seed.")] = 0,
     lighting: Annotated[
         str,
@@ -95,7 +112,7 @@ def eval_trials(
     if lighting not in ("good", "poor", "mixed"):
         _fail(f"--lighting must be good, poor or mixed, got {lighting!r}")
     try:
-        specs = specs_for(scenario, trials, params, ablate, seed_start, lighting)
+        specs = specs_for(scenario, trials, params, ablate, seed_start, lighting, follower)
         rows = run_trials(specs, workers, executor, address, progress, desc=f"eval {scenario}")
     except (ValueError, RuntimeError) as exc:
         _fail(str(exc))
@@ -103,6 +120,7 @@ def eval_trials(
         "scenario": scenario,
         "params": specs[0].params_mode,
         "ablate": ablate,
+        "follower": follower,
         "seeds": [seed_start, seed_start + trials - 1],
         **summarise(rows),
     }

@@ -16,6 +16,15 @@ seed. Its parameters come from:
   adopts it (the same confident case twice in a row), else the fallback case III is flown;
 - explicit parameters (``TrialSpec.params_set``), which the tuner uses.
 
+The true case of a trial is its layout's ``family`` (for the stress families, the case its
+counts fit; docs/DESIGN.md, "Scenarios"). A perceived trial's perception is scored strictly
+(``evaluation.scoring``): right only when a confident answer was adopted and names the true
+case; flying the fallback is a miss; adopting another case is wrong.
+
+``follower="dwb"`` puts the baseline local planner (``agents.robot.local_planner``) on the
+robot in place of the method; the parameters are then only a label. A trial ends at its first
+collision (it has failed; the rest of the run would only cost time).
+
 Ablations replace the method's parts: ``impedance`` swaps the impedance link for a rigid follow
 (the reference is the drone's position plus the obstacle deflection), ``obstacle-links``
 switches the robot's obstacle links off (the safety layer still acts).
@@ -36,17 +45,20 @@ import multiprocessing as mp
 import os
 import statistics
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from shared.params import CASE_IDS, TABLE_I, ActiveParams, ImpedanceParams
-from sim.scenarios import FAMILY_OF, SCENARIO_NAMES
+from sim.scenarios import FAMILY_OF, SCENARIO_NAMES, STRESS_NAMES
 
 logger = logging.getLogger(__name__)
 
 # a family is one of the scenario names: a seed draws one of its layouts (sim/scenarios/generate.py)
 FAMILIES: tuple[str, ...] = SCENARIO_NAMES
+# every family a trial can fly: the paper's six and the stress families
+ALL_FAMILIES: tuple[str, ...] = (*SCENARIO_NAMES, *STRESS_NAMES)
+FOLLOWERS: tuple[str, ...] = ("impedance", "dwb")
 ABLATIONS: tuple[str, ...] = ("impedance", "obstacle-links")
 LIGHTINGS: tuple[str, ...] = ("good", "poor")
 # the case flown when perception gives no confident answer twice in a row
@@ -65,6 +77,10 @@ SUMMARY_COLUMNS: tuple[str, ...] = (
     "drone_path_m",
     "robot_path_m",
     "max_deviation_m",
+    "rms_jerk_mps3",
+    "formation_rms_m",
+    "formation_max_m",
+    "near_misses",
     "min_clearance_m",
     "safety_interventions",
     "time_to_goal_s",
@@ -77,6 +93,7 @@ COLUMNS: tuple[str, ...] = (
     "seed",
     "params_mode",
     "ablate",
+    "follower",
     "lighting",
     "case_id",
     "m",
@@ -87,15 +104,31 @@ COLUMNS: tuple[str, ...] = (
     "perceived_case",
     "perception_distance",
     "perception_confident",
+    "perception_outcome",
     *SUMMARY_COLUMNS,
 )
 
 
 def family_case(scenario: str) -> str:
-    """The case a family's layouts belong to: ``case4`` -> ``IV``."""
+    """The case a paper family's layouts belong to: ``case4`` -> ``IV``."""
     if scenario not in FAMILY_OF:
         raise ValueError(f"unknown family {scenario!r}: expected one of {', '.join(FAMILIES)}")
     return FAMILY_OF[scenario]
+
+
+def check_family(scenario: str) -> str:
+    """A family any trial can fly (the paper's six or a stress family); ValueError otherwise."""
+    if scenario not in ALL_FAMILIES:
+        raise ValueError(
+            f"unknown family {scenario!r}: expected one of {', '.join(ALL_FAMILIES)}"
+        )
+    return scenario
+
+
+def has_oracle(scenario: str) -> bool:
+    """Whether a family's layouts are drawn from a case of Table I (the six, and degraded
+    copies of them), so that the oracle row means something."""
+    return scenario in FAMILY_OF or scenario == "degraded"
 
 
 def check_params_mode(mode: str) -> str:
@@ -125,9 +158,15 @@ class TrialSpec:
     lighting: str = "good"
     # explicit parameters (the tuner's candidates); params_mode is then only a label
     params_set: tuple[float, float, float, float] | None = None
+    # "impedance" (the method) or "dwb" (the baseline local planner)
+    follower: str = "impedance"
 
     def __post_init__(self) -> None:
-        family_case(self.scenario)
+        check_family(self.scenario)
+        if self.follower not in FOLLOWERS:
+            raise ValueError(
+                f"follower must be one of {', '.join(FOLLOWERS)}, got {self.follower!r}"
+            )
         if self.params_set is None:
             check_params_mode(self.params_mode)
         if self.ablate is not None and self.ablate not in ABLATIONS:
@@ -200,8 +239,10 @@ def run_trial(spec: TrialSpec) -> dict[str, Any]:
     from sim.runner import Runner, make_config
     from sim.scenarios.generate import generate
 
+    from evaluation.scoring import score_answer
+
     scenario = generate(spec.scenario, spec.seed)
-    true_case = family_case(spec.scenario)
+    true_case = scenario.family
     perceived: dict[str, Any] | None = None
     if spec.params_set is not None:
         params = ImpedanceParams(*spec.params_set)
@@ -215,8 +256,12 @@ def run_trial(spec: TrialSpec) -> dict[str, Any]:
     else:
         case_id = check_params_mode(spec.params_mode).split(":", 1)[1]
         params, source = TABLE_I[case_id], "operator"
-    cfg = make_config(
-        impedance=spec.ablate != "impedance", obstacle_links=spec.ablate != "obstacle-links"
+    cfg = replace(
+        make_config(
+            impedance=spec.ablate != "impedance", obstacle_links=spec.ablate != "obstacle-links"
+        ),
+        follower=spec.follower,
+        stop_on_collision=True,
     )
     active = ActiveParams(case_id, params, source, 1)  # type: ignore[arg-type]
     summary = Runner(scenario, active, cfg).run()
@@ -225,6 +270,7 @@ def run_trial(spec: TrialSpec) -> dict[str, Any]:
         "seed": spec.seed,
         "params_mode": spec.params_mode,
         "ablate": spec.ablate or "",
+        "follower": spec.follower,
         "lighting": spec.lighting,
         "case_id": case_id,
         "m": params.m,
@@ -235,6 +281,9 @@ def run_trial(spec: TrialSpec) -> dict[str, Any]:
         "perceived_case": None if perceived is None else perceived["case_id"],
         "perception_distance": None if perceived is None else perceived["distance"],
         "perception_confident": None if perceived is None else perceived["confident"],
+        "perception_outcome": None
+        if perceived is None
+        else score_answer(perceived["case_id"], perceived["perceived"], true_case),
         **{k: summary[k] for k in SUMMARY_COLUMNS},
     }
 
@@ -381,6 +430,10 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
                 "drone_path_m",
                 "robot_path_m",
                 "max_deviation_m",
+                "rms_jerk_mps3",
+                "formation_rms_m",
+                "formation_max_m",
+                "near_misses",
                 "min_clearance_m",
                 "safety_interventions",
                 "time_to_goal_s",
@@ -388,11 +441,13 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
             )
         },
     }
-    perceived = [r for r in rows if r["perceived_case"] is not None]
+    perceived = [r for r in rows if r.get("perception_outcome") is not None]
     if perceived:
-        hits = [{"ok": r["perceived_case"] == r["true_case"]} for r in perceived]
+        outcomes = [r["perception_outcome"] for r in perceived]
         out["perception"] = {
-            **rate(hits, "ok"),
+            "right": rate([{"ok": o == "right"} for o in outcomes], "ok"),
+            "wrong": rate([{"ok": o == "wrong"} for o in outcomes], "ok"),
+            "miss": rate([{"ok": o == "miss"} for o in outcomes], "ok"),
             "cases": {c: sum(r["perceived_case"] == c for r in perceived) for c in CASE_IDS},
         }
     return out
@@ -423,6 +478,7 @@ def specs_for(
     ablate: str | None = None,
     seed_start: int = 0,
     lighting: str = "good",
+    follower: str = "impedance",
 ) -> list[TrialSpec]:
     """``trials`` trials of one family on consecutive seeds from ``seed_start``; lighting
     ``mixed`` alternates good and poor by seed."""
@@ -432,5 +488,5 @@ def specs_for(
     out = []
     for seed in range(seed_start, seed_start + trials):
         light = (LIGHTINGS[seed % 2]) if lighting == "mixed" else lighting
-        out.append(TrialSpec(scenario, seed, mode, ablate, light))
+        out.append(TrialSpec(scenario, seed, mode, ablate, light, follower=follower))
     return out

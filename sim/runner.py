@@ -44,6 +44,8 @@ class RunConfig:
     # the robot's follower: "impedance" (the method) or "dwb" (a dynamic-window local planner
     # following the drone's ground track, the baseline of docs/EVALUATION.md)
     follower: str = "impedance"
+    # end the run at its first collision (it has failed; evaluation trials save the time)
+    stop_on_collision: bool = False
 
     def __post_init__(self) -> None:
         if self.follower not in FOLLOWERS:
@@ -342,6 +344,8 @@ class Runner:
                 logger.warning("robot reports itself stuck at t=%.1f s", t)
                 break
             world.step_control()
+            if cfg.stop_on_collision and world.collisions:
+                break
             if self.gui or self.live is not None:
                 time.sleep(dt)
         return trace.summary(
