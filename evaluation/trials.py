@@ -119,9 +119,7 @@ def family_case(scenario: str) -> str:
 def check_family(scenario: str) -> str:
     """A family any trial can fly (the paper's six or a stress family); ValueError otherwise."""
     if scenario not in ALL_FAMILIES:
-        raise ValueError(
-            f"unknown family {scenario!r}: expected one of {', '.join(ALL_FAMILIES)}"
-        )
+        raise ValueError(f"unknown family {scenario!r}: expected one of {', '.join(ALL_FAMILIES)}")
     return scenario
 
 
@@ -236,10 +234,9 @@ def perceive_trial(scenario: Any, lighting: str, seed: int) -> dict[str, Any]:
 
 def run_trial(spec: TrialSpec) -> dict[str, Any]:
     """Run one trial and return its row (the keys of :data:`COLUMNS`)."""
+    from evaluation.scoring import score_answer
     from sim.runner import Runner, make_config
     from sim.scenarios.generate import generate
-
-    from evaluation.scoring import score_answer
 
     scenario = generate(spec.scenario, spec.seed)
     true_case = scenario.family
