@@ -205,29 +205,71 @@ def tune(
 
 
 def report(
-    suite: Annotated[str, typer.Option("--suite", help="paper: the paper's evidence.")] = "paper",
-    out: Annotated[Path, typer.Option("--out", help="The Markdown report.")] = Path(
-        "docs/RESULTS.md"
-    ),
+    suite: Annotated[
+        str,
+        typer.Option(
+            "--suite",
+            help="paper: the paper's evidence; stress: the sensitivity study over every family.",
+        ),
+    ] = "paper",
+    out: Annotated[Path | None, typer.Option("--out", help="The Markdown report.")] = None,
     workers: WorkersOpt = 2,
     scale: Annotated[
         float,
         typer.Option(
             "--scale",
-            help="Fraction of the suite's trial counts (1.0: the full suite; the report says).",
+            help="paper: fraction of the suite's trial counts (1.0: the full suite).",
         ),
     ] = 1.0,
+    trials: Annotated[
+        int, typer.Option("--trials", help="stress: held-out seeds per family and setting.")
+    ] = 50,
+    select: Annotated[
+        int, typer.Option("--select", help="stress: selection seeds per family and row.")
+    ] = 20,
+    families: Annotated[
+        str | None,
+        typer.Option("--families", help="stress: a comma-separated subset of the families."),
+    ] = None,
+    smoke: Annotated[
+        bool,
+        typer.Option("--smoke", help="stress: cut every time limit to seconds (a pipeline check)."),
+    ] = False,
     executor: ExecutorOpt = "local",
     address: AddressOpt = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
 ) -> None:
-    """Reproduce the paper's tables and figures from fresh runs into a Markdown report."""
+    """Reproduce the paper's tables and figures, or run the stress suite, into Markdown."""
+    if suite == "stress":
+        import shlex
+        import sys
+
+        from evaluation.stress import StressConfig, write_stress
+        from evaluation.trials import ALL_FAMILIES
+
+        fams = tuple(f.strip() for f in families.split(",")) if families else ALL_FAMILIES
+        try:
+            scfg = StressConfig(
+                trials=trials,
+                select=select,
+                workers=workers,
+                executor=executor,
+                address=address,
+                families=fams,
+                smoke=smoke,
+            )
+        except ValueError as exc:
+            _fail(str(exc))
+        command = "swarmvlm " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        path = write_stress(scfg, out or Path("docs/STRESS.md"), command, progress=progress)
+        typer.echo(f"report: {path}")
+        return
     from evaluation.report import SuiteConfig, write_report
 
     if suite != "paper":
-        _fail(f"--suite: only 'paper' exists, got {suite!r}")
+        _fail(f"--suite must be paper or stress, got {suite!r}")
     if not 0.0 < scale <= 1.0:
         _fail(f"--scale must lie in (0, 1], got {scale}")
     cfg = SuiteConfig(scale=scale, workers=workers, executor=executor, address=address)
-    path = write_report(cfg, out, progress=progress)
+    path = write_report(cfg, out or Path("docs/RESULTS.md"), progress=progress)
     typer.echo(f"report: {path}")

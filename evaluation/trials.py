@@ -158,6 +158,8 @@ class TrialSpec:
     params_set: tuple[float, float, float, float] | None = None
     # "impedance" (the method) or "dwb" (the baseline local planner)
     follower: str = "impedance"
+    # cut the layout's time limit to this [s] (smoke runs of a suite); None keeps it
+    time_limit_s: float | None = None
 
     def __post_init__(self) -> None:
         check_family(self.scenario)
@@ -239,6 +241,9 @@ def run_trial(spec: TrialSpec) -> dict[str, Any]:
     from sim.scenarios.generate import generate
 
     scenario = generate(spec.scenario, spec.seed)
+    if spec.time_limit_s is not None:
+        limit = min(scenario.time_limit_s, spec.time_limit_s)
+        scenario = scenario.model_copy(update={"time_limit_s": limit})
     true_case = scenario.family
     perceived: dict[str, Any] | None = None
     if spec.params_set is not None:

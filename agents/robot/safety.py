@@ -167,16 +167,28 @@ class SafetyLayer:
         for s in cfg.speed_scales:
             candidates += [(v * s, cfg.steer_rate), (v * s, -cfg.steer_rate)]
         candidates += [(0.0, cfg.steer_rate), (0.0, -cfg.steer_rate), (-0.1, 0.0), (0.0, 0.0)]
-        best, best_c = (0.0, 0.0), -math.inf
-        for cv, cw in candidates:
-            c = self.predicted_clearance(pos_w, yaw, cv, cw, pts)
-            if c >= cfg.min_clearance:
-                best = (cv, cw)
-                break
-            if c > best_c:
-                best, best_c = (cv, cw), c
+        # every candidate's rollout in one evaluation; the first that keeps the clearance
+        # wins, else the first of those that keep the most
+        clear = self._candidate_clearances(pos_w, yaw, candidates, pts)
+        ok = np.flatnonzero(clear >= cfg.min_clearance)
+        best = candidates[int(ok[0]) if len(ok) else int(np.argmax(clear))]
         self.interventions += 1
         return best[0], best[1], True
+
+    def _candidate_clearances(
+        self, pos_w: FloatArray, yaw: float, candidates: list[tuple[float, float]], pts: FloatArray
+    ) -> FloatArray:
+        """The predicted clearance [m] of each candidate command (C,) over the horizon."""
+        t = self._times
+        k = len(t)
+        poses = np.empty((len(candidates) * k, 2))
+        yaws = np.empty(len(candidates) * k)
+        for i, (cv, cw) in enumerate(candidates):
+            block = poses[: (i + 1) * k]
+            yaws[i * k : (i + 1) * k] = _roll_into(block, pos_w, yaw, cv, cw, t)
+        d = footprint_distances(poses, yaws, pts, self.footprint)
+        out: FloatArray = d.reshape(len(candidates), k * len(pts)).min(axis=1)
+        return out
 
 
 class StuckDetector:
