@@ -37,6 +37,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from evaluation.seeds import HELD_OUT, SELECTION
 from evaluation.stats import mcnemar_one_sided
 from evaluation.trials import (
     FAMILIES,
@@ -56,8 +57,10 @@ PERCEPTION_FRAMES = 300
 TUNE_BUDGET = 12
 TUNE_TRIALS = 6
 TUNE_HOLDOUT = 200
-SELECT_SEED0 = 50_000
-PERCEPTION_SEED0 = 40_000
+# docs/DESIGN.md, "Seeds": choices on selection seeds, every reported figure on held-out ones
+SELECT_SEED0 = SELECTION.start
+HELD_OUT_SEED0 = HELD_OUT.start
+PERCEPTION_SEED0 = HELD_OUT.start
 REPLICAS = ("case1", "case2", "case3", "case4")
 
 # the paper's reported results (docs/DESIGN.md, "Scenarios")
@@ -194,7 +197,10 @@ def run_suite(cfg: SuiteConfig, out_dir: Path, progress: bool = True) -> dict[st
     for fam in FAMILIES:
         nav[fam] = {}
         for label, mode in modes.items():
-            specs = [TrialSpec(fam, s, mode, lighting=("good", "poor")[s % 2]) for s in range(n)]
+            specs = [
+                TrialSpec(fam, s, mode, lighting=("good", "poor")[s % 2])
+                for s in range(HELD_OUT_SEED0, HELD_OUT_SEED0 + n)
+            ]
             rows = _run(cfg, specs, f"{fam} {label}", progress)
             nav[fam][label] = {"rows": rows, "summary": summarise(rows)}
         nav[fam]["test"] = mcnemar_one_sided(
@@ -206,10 +212,13 @@ def run_suite(cfg: SuiteConfig, out_dir: Path, progress: bool = True) -> dict[st
     abl: dict[str, dict[str, Any]] = {}
     for fam in FAMILIES:
         # the oracle rows of the same seeds come from the navigation runs
-        base = [r for r in nav[fam]["oracle"]["rows"] if r["seed"] < n_abl]
+        base = [r for r in nav[fam]["oracle"]["rows"] if r["seed"] < HELD_OUT_SEED0 + n_abl]
         abl[fam] = {"full method": summarise(base)}
         for part in ("impedance", "obstacle-links"):
-            specs = [TrialSpec(fam, s, "oracle", part) for s in range(n_abl)]
+            specs = [
+                TrialSpec(fam, s, "oracle", part)
+                for s in range(HELD_OUT_SEED0, HELD_OUT_SEED0 + n_abl)
+            ]
             abl[fam][f"no {part}"] = summarise(_run(cfg, specs, f"{fam} no {part}", progress))
     res["ablations"] = {"trials": n_abl, "families": abl}
     res["perception"] = run_perception_eval(

@@ -30,14 +30,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from evaluation.seeds import DESIGN, HELD_OUT
 from evaluation.stats import paired_difference
 from evaluation.trials import TrialSpec, family_case, run_trials
 from shared.params import ENVELOPE, TABLE_I, ImpedanceParams
 
 logger = logging.getLogger(__name__)
 
-SEARCH_SEED0 = 100_000
-HOLDOUT_SEED0 = 200_000
+# docs/DESIGN.md, "Seeds": the search on design seeds, the comparison on held-out ones
+SEARCH_SEED0 = DESIGN.start
+HOLDOUT_SEED0 = HELD_OUT.start
 # asks per candidate flown, at most (the rest fall outside the parameter envelope)
 MAX_ASKS_PER_CANDIDATE = 20
 # the search space: (low, high, log scale); candidates outside the envelope are pruned

@@ -159,7 +159,7 @@ def test_tune_resumes_compares_and_writes_a_revision(tmp_path: Path) -> None:
     assert second.exit_code == 0, second.output
     r2 = json.loads(second.stdout.strip().splitlines()[-1])
     assert r2["candidates"] == 2  # resumed: one more, not two
-    assert r2["holdout"]["n"] == 2 and r2["holdout"]["seeds"] == [200_000, 200_001]
+    assert r2["holdout"]["n"] == 2 and r2["holdout"]["seeds"] == [20_000, 20_001]
     db = CaseDatabase.load(cases)
     assert r2["written"] == f"I@{db.get('I').revision}" == "I@2"
     assert db.get("I").params.k == pytest.approx(r2["best"]["k"])
