@@ -181,12 +181,24 @@ class SafetyLayer:
         """The predicted clearance [m] of each candidate command (C,) over the horizon."""
         t = self._times
         k = len(t)
-        poses = np.empty((len(candidates) * k, 2))
-        yaws = np.empty(len(candidates) * k)
-        for i, (cv, cw) in enumerate(candidates):
-            block = poses[: (i + 1) * k]
-            yaws[i * k : (i + 1) * k] = _roll_into(block, pos_w, yaw, cv, cw, t)
-        d = footprint_distances(poses, yaws, pts, self.footprint)
+        vw = np.array(candidates, dtype=float)
+        v, w = vw[:, 0:1], vw[:, 1:2]
+        # the unicycle's poses of every candidate at every time (C, K), as rollout() has them
+        yaws = yaw + w * t[None, :]
+        straight = np.abs(w) < 1e-6
+        r = v / np.where(straight, 1.0, w)
+        xs = np.where(
+            straight,
+            pos_w[0] + v * t[None, :] * math.cos(yaw),
+            pos_w[0] + r * (np.sin(yaws) - math.sin(yaw)),
+        )
+        ys = np.where(
+            straight,
+            pos_w[1] + v * t[None, :] * math.sin(yaw),
+            pos_w[1] - r * (np.cos(yaws) - math.cos(yaw)),
+        )
+        poses = np.column_stack([xs.ravel(), ys.ravel()])
+        d = footprint_distances(poses, yaws.ravel(), pts, self.footprint)
         out: FloatArray = d.reshape(len(candidates), k * len(pts)).min(axis=1)
         return out
 

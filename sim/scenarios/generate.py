@@ -87,6 +87,8 @@ SHORT_SPACING_M = 1.0
 TALL_GAP_M = 0.3
 # the smallest gap between a short obstacle's footprint and a tall one's, or another short's
 SHORT_GAP_M = 0.3
+# a generated layout's time limit [s]: over three times the longest course at the drone's cruise
+TIME_LIMIT_S = 60.0
 # the robot's clearance the solvability check asks for at every moment [m]
 SOLVE_CLEARANCE_M = 0.05
 
@@ -377,7 +379,7 @@ def finish(
             "yaw": course.heading,
         },
         "goal": {"x": float(course.goal[0]), "y": float(course.goal[1])},
-        "time_limit_s": 90.0,
+        "time_limit_s": TIME_LIMIT_S,
         "obstacles": [obstacle_dict(o) for o in obstacles],
         "movers": movers,
         **fields,
