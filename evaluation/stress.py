@@ -49,7 +49,7 @@ SETTINGS: tuple[str, ...] = (*ROWS, "oracle", "rigid", "no links", "dwb", "perce
 ALPHA = 0.05
 BUDGET_MIN = 90.0
 # a smoke run cuts every layout's time limit to this [s]
-SMOKE_LIMIT_S = 1.0
+SMOKE_LIMIT_S = 0.25
 # the metrics the tables show, beside the rates
 METRICS: tuple[str, ...] = (
     "min_clearance_m",
