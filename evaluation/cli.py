@@ -244,7 +244,8 @@ def report(
         import shlex
         import sys
 
-        from evaluation.stress import StressConfig, write_stress
+        from evaluation.stress import StressConfig
+        from evaluation.stress_render import write_stress
         from evaluation.trials import ALL_FAMILIES
 
         fams = tuple(f.strip() for f in families.split(",")) if families else ALL_FAMILIES

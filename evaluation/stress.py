@@ -133,9 +133,7 @@ def run_family(cfg: StressConfig, family: str, progress: bool) -> dict[str, Any]
     out: dict[str, Any] = {"best": best, "selection": select, "settings": {}, "seconds": {}}
     rows_of: dict[str, list[dict[str, Any]]] = {}
     # every setting's trials in one batch, so the workers stay busy
-    flown = [
-        s for s in _settings_for(family) if not (s == "oracle" and family != "degraded")
-    ]
+    flown = [s for s in _settings_for(family) if not (s == "oracle" and family != "degraded")]
     specs = [_spec(cfg, family, seed, setting, best) for setting in flown for seed in seeds]
     t0 = time.monotonic()
     rows = _run(cfg, specs, f"{family}: held-out", progress)
@@ -151,6 +149,7 @@ def run_family(cfg: StressConfig, family: str, progress: bool) -> dict[str, Any]
     for setting in _settings_for(family):
         out["settings"][setting] = summarise(rows_of[setting])
     out["seconds"]["selection"] = select_wall
+
     def clean(setting: str) -> list[bool]:
         return [bool(r["clean_success"]) for r in rows_of[setting]]
 
@@ -254,23 +253,3 @@ def machine() -> str:
     return f"{platform.system()} {platform.release()}, {os.cpu_count()} CPUs, Python " + (
         platform.python_version()
     )
-
-
-def write_stress(cfg: StressConfig, out: Path, command: str, progress: bool = True) -> Path:
-    """Run the study and write the report, its figure and its raw figures."""
-    from evaluation.stress_render import figure, render
-    from shared.files import atomic_write
-
-    res = run_stress(cfg, progress)
-    res["frozen"] = freeze(res, command)
-    res["command"] = command
-    res["machine"] = machine()
-    res["date"] = datetime.now(UTC).strftime("%Y-%m-%d")
-    fig_dir = out.parent / "stress"
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    res["figure"] = str(figure(res, fig_dir / "clean_success.png"))
-    text = render(res, out)
-    atomic_write(out, lambda fh: fh.write(text.encode("utf-8")))
-    blob = json.dumps(res, indent=1, default=str) + "\n"
-    atomic_write(fig_dir / "stress.json", lambda fh: fh.write(blob.encode("utf-8")))
-    return out

@@ -1,11 +1,23 @@
-"""The sensitivity study's report as Markdown, and its figure (``evaluation.stress``)."""
+"""The sensitivity study's report as Markdown, its figure, and ``write_stress``, which runs the
+study (``evaluation.stress``) and writes them."""
 
 from __future__ import annotations
 
+import json
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from evaluation.stress import ALPHA, FROZEN, METRICS, ROWS
+from evaluation.stress import (
+    ALPHA,
+    FROZEN,
+    METRICS,
+    ROWS,
+    StressConfig,
+    freeze,
+    machine,
+    run_stress,
+)
 
 LABELS = {
     **{r: r.split(":")[1] for r in ROWS},
@@ -194,3 +206,22 @@ def render(res: dict[str, Any], out: Path) -> str:
     for f, d in fams.items():
         lines += _family_table(f, d)
     return "\n".join(lines)
+
+
+def write_stress(cfg: StressConfig, out: Path, command: str, progress: bool = True) -> Path:
+    """Run the study and write the report, its figure and its raw figures."""
+    from shared.files import atomic_write
+
+    res = run_stress(cfg, progress)
+    res["frozen"] = freeze(res, command)
+    res["command"] = command
+    res["machine"] = machine()
+    res["date"] = datetime.now(UTC).strftime("%Y-%m-%d")
+    fig_dir = out.parent / "stress"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    res["figure"] = str(figure(res, fig_dir / "clean_success.png"))
+    text = render(res, out)
+    atomic_write(out, lambda fh: fh.write(text.encode("utf-8")))
+    blob = json.dumps(res, indent=1, default=str) + "\n"
+    atomic_write(fig_dir / "stress.json", lambda fh: fh.write(blob.encode("utf-8")))
+    return out

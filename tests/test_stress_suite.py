@@ -50,7 +50,8 @@ def test_the_seed_ranges_are_fixed_and_disjoint() -> None:
 
 
 def test_the_stress_suite_smoke_run_covers_every_family_and_setting(tmp_path: Path) -> None:
-    from evaluation.stress import FROZEN, SETTINGS, StressConfig, write_stress
+    from evaluation.stress import FROZEN, SETTINGS, StressConfig
+    from evaluation.stress_render import write_stress
     from evaluation.trials import ALL_FAMILIES, close_pools, has_oracle
 
     frozen_before = FROZEN.read_bytes() if FROZEN.exists() else None

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from shared.geometry import Footprint
 from sim.scenarios.generate import generate
+from sim.scenarios.reader import load_scenario_file, parse_scenario, validate
 from sim.scenarios.spec import (
     FAMILY_OF,
     SCENARIO_DIR,
@@ -27,10 +28,7 @@ from sim.scenarios.spec import (
     PoseSpec,
     Scenario,
     ScenarioError,
-    load_scenario_file,
-    parse_scenario,
     passable,
-    validate,
 )
 
 __all__ = [

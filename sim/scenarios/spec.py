@@ -1,4 +1,5 @@
-"""Scenarios as data: the YAML schema, its validation, and loading by name.
+"""Scenarios as data: the schema and the checks of its parts (``sim.scenarios.reader`` reads
+and fully validates files).
 
 A scenario file names its family (a case id of Table I), the arena, the start pose,
 the goal, the obstacles and the scripted paths of the moving ones. Files for the six
@@ -14,11 +15,10 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from shared.geometry import Arena, Footprint, Obstacle2D
 from shared.params import CASE_IDS
@@ -55,18 +55,6 @@ MAX_MOVERS = 16
 MAX_WAYPOINTS = 64
 MAX_NAME_CHARS = 64
 MAX_DESCRIPTION_CHARS = 2_000
-
-
-class _NoAliasLoader(yaml.SafeLoader):
-    """YAML without anchors' aliases: a few lines of aliases can expand to gigabytes."""
-
-    def compose_node(self, parent: Any, index: Any) -> Any:
-        if self.check_event(yaml.AliasEvent):
-            event = self.peek_event()  # type: ignore[no-untyped-call]  # the stub lacks types
-            raise yaml.composer.ComposerError(
-                None, None, "aliases (*name) are not allowed in a scenario", event.start_mark
-            )
-        return super().compose_node(parent, index)
 
 
 class _Model(BaseModel):
@@ -240,28 +228,6 @@ def passable(scenario: Scenario, footprint: Footprint, resolution: float = 0.05)
     return False
 
 
-def validate(scenario: Scenario, footprint: Footprint | None = None) -> Scenario:
-    """Check that a scenario can be run; raise ``ScenarioError`` naming the field.
-
-    Besides the checks of :func:`validate_static`, a way from start to goal must be left for
-    the robot: a corridor of its width where nothing moves (:func:`passable`), or, with
-    movers, a way through space and time (``sim.scenarios.solvable``)."""
-    fp = footprint or Footprint()
-    validate_static(scenario, fp)
-    if scenario.movers:
-        from sim.scenarios.solvable import solve  # local: solvable reads this module
-
-        ok = solve(scenario, fp).ok
-    else:
-        ok = passable(scenario, fp)
-    if not ok:
-        field = "movers" if scenario.movers else "obstacles"
-        raise _err(
-            field, f"no way from start to goal is left for the robot ({fp.width:.2f} m wide)"
-        )
-    return scenario
-
-
 def validate_static(scenario: Scenario, footprint: Footprint | None = None) -> Scenario:
     """The checks of a scenario's parts: the arena, the start and goal, each obstacle (its
     name, size, height, place) and each mover (its obstacle, speed, waypoints)."""
@@ -329,48 +295,3 @@ def validate_static(scenario: Scenario, footprint: Footprint | None = None) -> S
             if not arena.contains(np.array(p), 0.0):
                 raise _err(f"{field}.path[{j}]", "waypoint lies outside the arena")
     return scenario
-
-
-def parse_scenario(
-    data: object, source: str = "<scenario>", footprint: Footprint | None = None
-) -> Scenario:
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{source}: a scenario must be a mapping")
-    try:
-        sc = Scenario.model_validate(data)
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        loc = ".".join(str(p) if not isinstance(p, int) else f"[{p}]" for p in first["loc"])
-        loc = loc.replace(".[", "[")
-        raise ScenarioError(f"{loc or source}: {first['msg']}") from None
-    return validate(sc, footprint)
-
-
-def load_scenario_file(path: str | Path, footprint: Footprint | None = None) -> Scenario:
-    """A scenario from a YAML file; every failure is one ``ScenarioError`` line naming the
-    file and, for YAML, the line and column."""
-    p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            raw = fh.read(MAX_FILE_BYTES + 1)
-    except OSError as exc:
-        raise ScenarioError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    if len(raw) > MAX_FILE_BYTES:
-        raise ScenarioError(f"{p}: larger than {MAX_FILE_BYTES:,} bytes; not a scenario")
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(f"{p}: not UTF-8 text (byte {exc.start})") from None
-    try:
-        data = yaml.load(text, Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{p}: not valid YAML ({_yaml_reason(exc)})") from None
-    return parse_scenario(data, str(p), footprint)
-
-
-def _yaml_reason(exc: yaml.YAMLError) -> str:
-    """A YAML error in one line: what is wrong and where (line and column, from 1)."""
-    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-    mark = getattr(exc, "problem_mark", None)
-    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-    return f"{problem}{where}"

@@ -2,7 +2,7 @@
 (docs/DESIGN.md, "Scenarios").
 
 ``generate("cross", seed)`` and the other names of ``STRESS_NAMES`` draw here, with the same
-building blocks and the same rules as the six families (``sim.scenarios.generate``): no
+building blocks and the same rules as the six families (``sim.scenarios.layout``): no
 parameter row is read, and a draw is kept only when the space-time solvability check finds
 a way through for the robot with 0.05 m of clearance, movers included.
 
@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from shared.geometry import Footprint, Obstacle2D
-from sim.scenarios.generate import (
+from sim.scenarios.layout import (
     GOAL_ZONE_M,
     MAX_ATTEMPTS,
     START_ZONE_M,
@@ -56,7 +56,7 @@ from sim.scenarios.generate import (
     finish,
     fits,
     footprint_gap,
-    generate,
+    generate_family,
     place_on_route,
     rand_short,
     rand_tall,
@@ -384,7 +384,7 @@ def _draw_clutter(rng: np.random.Generator, fp: Footprint, seed: int) -> Scenari
 
 def _degraded(rng: np.random.Generator, fp: Footprint, seed: int) -> Scenario:
     base = SCENARIO_NAMES[int(rng.integers(0, len(SCENARIO_NAMES)))]
-    sc = generate(base, seed, fp)
+    sc = generate_family(base, seed, fp)
     return sc.model_copy(
         update={
             "name": "degraded",
