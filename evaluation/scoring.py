@@ -113,13 +113,18 @@ class Tally:
 
     def confusion_markdown(self) -> str:
         """The confusion matrix as a markdown table, with each row's total."""
-        head = "| true \\ answer | " + " | ".join(CONFUSION_COLUMNS) + " | n |"
-        rule = "|" + "---|" * (len(CONFUSION_COLUMNS) + 2)
-        lines = [head, rule]
-        for t, row in self._cells.items():
-            cells = " | ".join(str(row[c]) for c in CONFUSION_COLUMNS)
-            lines.append(f"| {t} | {cells} | {sum(row.values())} |")
-        return "\n".join(lines)
+        return confusion_markdown(self._cells)
+
+
+def confusion_markdown(matrix: dict[str, dict[str, int]]) -> str:
+    """A :meth:`Tally.confusion` matrix as a markdown table, with each row's total."""
+    head = "| true \\ answer | " + " | ".join(CONFUSION_COLUMNS) + " | n |"
+    rule = "|" + "---|" * (len(CONFUSION_COLUMNS) + 2)
+    lines = [head, rule]
+    for t, row in matrix.items():
+        cells = " | ".join(str(row.get(c, 0)) for c in CONFUSION_COLUMNS)
+        lines.append(f"| {t} | {cells} | {sum(row.values())} |")
+    return "\n".join(lines)
 
 
 def format_rates(r: dict[str, Any]) -> str:
@@ -131,13 +136,108 @@ def format_rates(r: dict[str, Any]) -> str:
         shown = "  n/a" if rate is None else f"{rate:.3f}"
         return f"{name} {shown} [{lo:.3f}, {hi:.3f}]"
 
-    return (
-        f"n {r['n']:>4}  "
-        + "  ".join(
-            (
-                one("right", "accuracy", "accuracy_ci"),
-                one("wrong", "wrong_rate", "wrong_ci"),
-                one("miss", "miss_rate", "miss_ci"),
-            )
+    return f"n {r['n']:>4}  " + "  ".join(
+        (
+            one("right", "accuracy", "accuracy_ci"),
+            one("wrong", "wrong_rate", "wrong_ci"),
+            one("miss", "miss_rate", "miss_ci"),
         )
     )
+
+
+@dataclass
+class _Group:
+    tally: Tally = field(default_factory=Tally)
+    count_ok: int = 0
+    count_frames: int = 0
+    model_ms: list[float] = field(default_factory=list)
+    errors: list[dict[str, Any]] = field(default_factory=list)
+
+
+class Scorecard:
+    """Strictly scored answers of a perception evaluation, by group (a lighting, say).
+
+    Besides each group's :class:`Tally` it keeps the backend's count accuracy (tall and short
+    counts both right) on the requests given true counts, the backend's median time and the
+    first ``max_errors`` answers that were not right, with what was seen.
+    """
+
+    def __init__(self, groups: tuple[str, ...] = ("good", "poor"), max_errors: int = 20) -> None:
+        self.groups: dict[str, _Group] = {g: _Group() for g in groups}
+        self.max_errors = max_errors
+
+    def add(
+        self,
+        group: str,
+        answer: Any,
+        truth: str,
+        true_counts: tuple[int, int] | None = None,
+        detail: dict[str, Any] | None = None,
+    ) -> Outcome:
+        """Score ``answer`` (a ``services.vlm_rag.pipeline.Perception``) against ``truth``."""
+        g = self.groups[group]
+        outcome = g.tally.add(answer.case_id, answer.confident, truth)
+        g.model_ms.append(float(answer.timings_ms.get("model", float("nan"))))
+        seen = [answer.scene.tall, answer.scene.short, answer.scene.moving]
+        if true_counts is not None:
+            g.count_frames += 1
+            g.count_ok += (answer.scene.tall, answer.scene.short) == tuple(true_counts)
+        if outcome != "right" and len(g.errors) < self.max_errors:
+            g.errors.append(
+                {
+                    **(detail or {}),
+                    "true": truth,
+                    "answer": answer.case_id,
+                    "confident": bool(answer.confident),
+                    "outcome": outcome,
+                    "distance": round(float(answer.distance), 4),
+                    "seen": seen,
+                }
+            )
+        return outcome
+
+    @staticmethod
+    def _summary(tally: Tally, count_ok: int, count_frames: int, ms: list[float]) -> dict[str, Any]:
+        finite = sorted(x for x in ms if x == x)
+        p50 = finite[len(finite) // 2] if finite else None
+        return {
+            **tally.rates(),
+            "confusion": tally.confusion(),
+            "count_accuracy": _rate(count_ok, count_frames),
+            "count_ci": list(wilson_interval(count_ok, count_frames)),
+            "count_frames": count_frames,
+            "model_ms_p50": p50,
+        }
+
+    def report(self) -> dict[str, Any]:
+        """``{"lighting": {group: figures}, "overall": figures}``; figures are the tally's
+        rates, ``confusion``, ``count_accuracy``, ``count_ci``, ``count_frames``,
+        ``model_ms_p50`` and, per group, ``errors``."""
+        out: dict[str, Any] = {"lighting": {}}
+        total = Tally()
+        ok = frames = 0
+        ms: list[float] = []
+        for name, g in self.groups.items():
+            out["lighting"][name] = {
+                **self._summary(g.tally, g.count_ok, g.count_frames, g.model_ms),
+                "errors": g.errors,
+            }
+            total = total.merge(g.tally)
+            ok, frames = ok + g.count_ok, frames + g.count_frames
+            ms += g.model_ms
+        out["overall"] = self._summary(total, ok, frames, ms)
+        return out
+
+
+def format_figures(title: str, r: dict[str, Any]) -> list[str]:
+    """Text lines of one group's figures (a :meth:`Scorecard.report` entry)."""
+    lines = [title, format_rates(r), confusion_markdown(r["confusion"])]
+    if r.get("count_frames"):
+        lo, hi = r["count_ci"]
+        lines.append(
+            f"count accuracy {r['count_accuracy']:.3f} [{lo:.3f}, {hi:.3f}] "
+            f"({r['count_frames']} frames with true counts)"
+        )
+    if r.get("model_ms_p50") is not None:
+        lines.append(f"backend p50 {r['model_ms_p50']:.1f} ms")
+    return lines

@@ -2,6 +2,7 @@
 
     swarmvlm train-detector --frames 4800 --epochs 12 --out services/vlm_rag/weights/detector.pt
     swarmvlm perception-eval --frames-per-lighting 300 --backend detector --json
+    swarmvlm perception-eval --set ood --frames-per-lighting 300
 
 ``train_detector`` renders frames of layout seeds >= 1_000_000 (cached under
 ``~/.cache/swarmvlm/detector``), trains, writes the weights atomically and scores them on
@@ -9,9 +10,15 @@ held-out frames of seeds below 1_000_000. ``perception_eval`` renders fresh fram
 ``seed_start ..`` (all below 1_000_000, so never seen in training) spread evenly over the six
 families and both lightings, and runs each request through the real pipeline
 (:class:`services.vlm_rag.pipeline.Perceiver`): a single frame of a ``case4`` layout is scored as
-III, and a second request of two frames 1 s of sim time apart (the movers moving) as IV. It
-prints, per lighting, the confusion matrix (rows the true case, columns the predicted one), the
-case accuracy with its 95 % Wilson interval and the backend's own count accuracy.
+III, and a second request of two frames 1 s of sim time apart (the movers moving) as IV.
+
+Every answer is scored strictly (docs/DESIGN.md, "Perception"; :mod:`evaluation.scoring`): right
+only when confident and the true case, a fallback a miss whatever it names, confident-but-wrong
+answers counted on their own. It reports, per lighting and overall, the three rates with their
+95 % Wilson intervals, the confusion matrix with its fallback column and the backend's count
+accuracy; then the same for the four fixed replicas (``case1`` .. ``case4``), rendered frame by
+frame as the camera node renders them during a run, as a row set of their own. ``--set ood``
+scores the out-of-distribution set of :mod:`evaluation.ood` instead, ``--set all`` both.
 
 Both functions are typer-annotated; ``swarmvlm.cli.perception`` registers them. torch, pybullet
 and the pipeline are imported inside the bodies so that ``swarmvlm --help`` stays fast.
@@ -41,6 +48,16 @@ MOTION_GAP_S = 1.0
 MOTION_MIN_SHIFT_M = 0.1
 # placements tried for a motion pair [count]
 MOTION_ATTEMPTS = 5
+# the fixed replicas of the paper's figures, scored as a row set of their own
+REPLICAS: tuple[str, ...] = ("case1", "case2", "case3", "case4")
+# frames per replica and lighting, one per REPLICA_PERIOD_S of sim time from t = 0 [count]
+REPLICA_SECONDS = 5
+# the camera node's default frame period [s]
+REPLICA_PERIOD_S = 1.0
+SCORING_RULE = (
+    "strict (docs/DESIGN.md, Perception): right = confident and the true case; "
+    "a fallback is a miss whatever it names; confident-but-wrong counted on its own"
+)
 # the packaged weights
 PACKAGED_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "detector.pt"
 
@@ -145,16 +162,76 @@ def _jpeg_round_trip(frame: Any) -> Any:
     return np.asarray(Image.open(io.BytesIO(encode_jpeg(frame))).convert("RGB"))
 
 
-def _true_case(family: str, tall: int, short: int, motion: bool) -> str:
+def _true_case(family: str, motion: bool) -> str:
+    """The case a request of a ``family`` layout shows: one frame of ``case4`` cannot show its
+    motion, so it is III; the two-frame motion request is IV."""
     if family == "case4":
         return "IV" if motion else "III"
     return CASES[EVAL_FAMILIES.index(family)]
 
 
-def _wilson(k: int, n: int) -> tuple[float, float]:
-    from evaluation.stats import wilson_interval
+class _FramesDoneError(Exception):
+    """Raised inside a replica's run once its frames are rendered."""
 
-    return wilson_interval(k, n) if n else (math.nan, math.nan)
+
+def _replica_frames(task: tuple[str, int]) -> dict[str, Any]:
+    """Frames of the fixed replica ``name`` as the camera node renders them in a run: its
+    agents flying and driving under the in-process runner, the default look, a frame per
+    second of sim time (ticks 0, 1 s, ... up to ``seconds`` frames), each in both lightings
+    with the camera node's noise generator (seeded by the tick)."""
+    import numpy as np
+
+    from sim.runner import Runner, active_params_for
+    from sim.scenarios import load_scenario
+
+    name, seconds = task
+    sc = load_scenario(name)
+    runner = Runner(sc, active_params_for(sc, None))
+    world = runner.world
+    every = round(world.cfg.control_hz * REPLICA_PERIOD_S)
+    frames: dict[str, list[Any]] = {"good": [], "poor": []}
+    times: list[float] = []
+    step = world.step_control
+
+    def step_and_render() -> None:
+        if world.tick_count % every == 0:
+            tick = world.tick_count
+            for light, out in frames.items():
+                out.append(world.render(light, np.random.default_rng(tick)))
+            times.append(round(world.t, 3))
+            if len(times) >= seconds:
+                raise _FramesDoneError
+        step()
+
+    world.step_control = step_and_render  # type: ignore[method-assign]
+    try:
+        runner.run()
+    except _FramesDoneError:
+        pass
+    finally:
+        world.close()
+    obs = sc.obstacles2d()
+    tall = sum(o.kind == "tall" for o in obs)
+    return {
+        "name": name,
+        "family": name,
+        "times_s": times,
+        "frames": frames,
+        "tall": tall,
+        "short": len(obs) - tall,
+    }
+
+
+def _replica_requests(res: dict[str, Any], light: str) -> list[tuple[list[Any], bool, str]]:
+    """A replica's requests in one lighting: every frame alone and, for ``case4``, each pair of
+    consecutive frames (1 s apart)."""
+    frames = res["frames"][light]
+    out = [([f], False, f"t={t:g}s") for f, t in zip(frames, res["times_s"], strict=True)]
+    if res["family"] == "case4":
+        for i in range(len(frames) - 1):
+            t0, t1 = res["times_s"][i], res["times_s"][i + 1]
+            out.append(([frames[i], frames[i + 1]], True, f"t={t0:g}s+{t1:g}s"))
+    return out
 
 
 def run_perception_eval(
@@ -164,15 +241,20 @@ def run_perception_eval(
     workers: int = 2,
     progress: bool = True,
     encoding: str = "raw",
+    replicas: bool = True,
+    replica_seconds: int = REPLICA_SECONDS,
 ) -> dict[str, Any]:
     """Score the pipeline with ``backend`` on fresh frames; returns the report as a dict.
 
     ``encoding`` is what each frame goes through before it is perceived: ``raw`` (the pixels as
     rendered; a PNG upload decodes to exactly these), or ``jpeg`` (quality 90, what the camera
-    process publishes on the bus and the bridge sends in the stack).
+    process publishes on the bus and the bridge sends in the stack). Every answer is scored
+    strictly (:mod:`evaluation.scoring`); the four replicas, when asked for, are a row set of
+    their own (``report["replicas"]``), never mixed into the generated layouts' figures.
     """
     from tqdm import tqdm
 
+    from evaluation.scoring import Scorecard
     from services.vlm_rag.pipeline import Perceiver
 
     n_seeds = math.ceil(frames_per_lighting / len(EVAL_FAMILIES)) * len(EVAL_FAMILIES)
@@ -183,117 +265,170 @@ def run_perception_eval(
         )
     if encoding not in ("raw", "jpeg"):
         raise ValueError(f"encoding must be raw or jpeg, got {encoding!r}")
+    if replica_seconds < 2:
+        raise ValueError(f"replica seconds must be at least 2, got {replica_seconds}")
     recode = _jpeg_round_trip if encoding == "jpeg" else None
     perceiver = Perceiver.create(backend=backend)
     tasks = [(i, seed_start + i, light) for light in ("good", "poor") for i in range(n_seeds)]
-    report: dict[str, Any] = {
-        "backend": backend,
-        "seed_start": seed_start,
-        "encoding": encoding,
-        "lighting": {},
-    }
-    acc: dict[str, dict[str, Any]] = {
-        light: {
-            "confusion": [[0] * len(CASES) for _ in CASES],
-            "requests": 0,
-            "correct": 0,
-            "count_ok": 0,
-            "count_frames": 0,
-            "model_ms": [],
-            "errors": [],
-        }
-        for light in ("good", "poor")
-    }
+    card, replica_card = Scorecard(), Scorecard()
+
+    def ask(frames: list[Any]) -> Any:
+        return perceiver.perceive([recode(f) for f in frames] if recode else frames)
 
     def score(res: dict[str, Any]) -> None:
-        a = acc[res["lighting"]]
         requests = [([res["frame"]], False)]
         if "pair" in res:
             requests.append((res["pair"], True))
         for frames, motion in requests:
-            if recode is not None:
-                frames = [recode(f) for f in frames]
-            ans = perceiver.perceive(frames)
-            truth = _true_case(res["family"], res["tall"], res["short"], motion)
-            a["confusion"][CASES.index(truth)][CASES.index(ans.case_id)] += 1
-            a["requests"] += 1
-            a["correct"] += ans.case_id == truth
-            a["model_ms"].append(ans.timings_ms.get("model", math.nan))
-            if not motion:
-                a["count_frames"] += 1
-                ok = (ans.scene.tall, ans.scene.short) == (res["tall"], res["short"])
-                a["count_ok"] += ok
-            if ans.case_id != truth and len(a["errors"]) < 20:
-                a["errors"].append(
-                    {
-                        "seed": res["seed"],
-                        "family": res["family"],
-                        "frames": len(frames),
-                        "true": truth,
-                        "predicted": ans.case_id,
-                        "true_counts": [res["tall"], res["short"]],
-                        "seen": [ans.scene.tall, ans.scene.short, ans.scene.moving],
-                        "mover_shift_m": round(res.get("mover_shift_m", 0.0), 3),
-                    }
-                )
+            detail = {
+                "seed": res["seed"],
+                "family": res["family"],
+                "frames": len(frames),
+                "true_counts": [res["tall"], res["short"]],
+            }
+            if motion:
+                detail["mover_shift_m"] = round(res.get("mover_shift_m", 0.0), 3)
+            counts = None if motion else (res["tall"], res["short"])
+            truth = _true_case(res["family"], motion)
+            card.add(res["lighting"], ask(frames), truth, counts, detail)
 
-    bar = tqdm(total=len(tasks), desc="perception-eval", unit="layout", disable=not progress)
-    if workers > 1:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(min(workers, 2)) as pool:
-            for res in pool.imap(_eval_world, tasks, chunksize=2):
-                score(res)
+    def score_replica(res: dict[str, Any]) -> None:
+        counts = (res["tall"], res["short"])
+        for light in ("good", "poor"):
+            for frames, motion, when in _replica_requests(res, light):
+                detail = {"replica": res["name"], "frames": len(frames), "when": when}
+                truth = _true_case(res["family"], motion)
+                replica_card.add(light, ask(frames), truth, None if motion else counts, detail)
+
+    replica_tasks = [(n, replica_seconds) for n in REPLICAS] if replicas else []
+    bar = tqdm(
+        total=len(tasks) + len(replica_tasks),
+        desc="perception-eval",
+        unit="layout",
+        disable=not progress,
+    )
+    try:
+        if workers > 1:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(min(workers, 2)) as pool:
+                for res in pool.imap(_eval_world, tasks, chunksize=2):
+                    score(res)
+                    bar.update(1)
+                for res in pool.imap(_replica_frames, replica_tasks):
+                    score_replica(res)
+                    bar.update(1)
+        else:
+            for t in tasks:
+                score(_eval_world(t))
                 bar.update(1)
-    else:
-        for t in tasks:
-            score(_eval_world(t))
-            bar.update(1)
-    bar.close()
-    perceiver.close()
-    import numpy as np
-
-    for light, a in acc.items():
-        lo, hi = _wilson(a["correct"], a["requests"])
-        clo, chi = _wilson(a["count_ok"], a["count_frames"])
-        report["lighting"][light] = {
-            "requests": a["requests"],
-            "accuracy": a["correct"] / max(a["requests"], 1),
-            "wilson95": [lo, hi],
-            "confusion": a["confusion"],
-            "count_accuracy": a["count_ok"] / max(a["count_frames"], 1),
-            "count_wilson95": [clo, chi],
-            "count_frames": a["count_frames"],
-            "model_ms_p50": float(np.nanmedian(a["model_ms"])) if a["model_ms"] else math.nan,
-            "errors": a["errors"],
+            for rt in replica_tasks:
+                score_replica(_replica_frames(rt))
+                bar.update(1)
+    finally:
+        bar.close()
+        perceiver.close()
+    figures = card.report()
+    for r in figures["lighting"].values():
+        # the keys callers of earlier reports read (now the strict accuracy)
+        r["requests"], r["wilson95"] = r["n"], r["accuracy_ci"]
+    report: dict[str, Any] = {
+        "set": "generated",
+        "scoring": SCORING_RULE,
+        "backend": backend,
+        "seed_start": seed_start,
+        "frames_per_lighting": frames_per_lighting,
+        "encoding": encoding,
+        **figures,
+    }
+    if replicas:
+        report["replicas"] = {
+            "scenes": list(REPLICAS),
+            "seconds": replica_seconds,
+            **replica_card.report(),
         }
     return report
 
 
 def format_report(report: dict[str, Any]) -> str:
-    """The report as text: per lighting, the confusion matrix and the accuracies."""
-    lines = [
-        f"perception-eval: backend {report['backend']}, seeds from {report['seed_start']}, "
-        f"frames {report['encoding']}"
-    ]
-    for light, r in report["lighting"].items():
-        lines.append("")
-        lines.append(f"lighting {light}: {r['requests']} requests")
-        lines.append("true \\ pred " + "".join(f"{c:>6}" for c in CASES))
-        for c, row in zip(CASES, r["confusion"], strict=True):
-            lines.append(f"{c:>11} " + "".join(f"{v:>6}" for v in row))
-        lo, hi = r["wilson95"]
-        lines.append(f"case accuracy  {r['accuracy']:.3f}  (95% Wilson {lo:.3f} - {hi:.3f})")
-        clo, chi = r["count_wilson95"]
-        lines.append(
-            f"count accuracy {r['count_accuracy']:.3f}  (95% Wilson {clo:.3f} - {chi:.3f}, "
-            f"{r['count_frames']} single frames; backend p50 {r['model_ms_p50']:.1f} ms)"
+    """The report as text: per lighting and overall, strict right / wrong / miss rates with
+    their intervals and the confusion matrix; then the replicas and the OOD set if present."""
+    from evaluation.scoring import format_figures
+
+    lines = [f"scoring: {SCORING_RULE}"]
+    sections = []
+    if "lighting" in report:
+        sections.append(
+            (
+                f"generated layouts: backend {report['backend']}, seeds from "
+                f"{report['seed_start']}, frames {report['encoding']}",
+                report,
+            )
         )
+    if "replicas" in report:
+        sections.append(
+            (f"replicas ({', '.join(report['replicas']['scenes'])})", report["replicas"])
+        )
+    if "ood" in report:
+        sections.append((f"OOD set: seed {report['ood']['seed']}", report["ood"]))
+    for title, part in sections:
+        lines += ["", f"== {title}"]
+        for light, r in part["lighting"].items():
+            lines += [""] + format_figures(f"lighting {light}:", r)
+        lines += [""] + format_figures("overall:", part["overall"])
+    if len(sections) > 1:
+        lines += ["", summary_table(report)]
     return "\n".join(lines)
+
+
+def summary_table(report: dict[str, Any]) -> str:
+    """A markdown table of the strict figures of every row set side by side."""
+
+    def cell(r: dict[str, Any], rate: str, ci: str) -> str:
+        if r[rate] is None:
+            return "n/a"
+        return f"{r[rate]:.3f} [{r[ci][0]:.3f}, {r[ci][1]:.3f}]"
+
+    lines = [
+        "| set | lighting | n | right | confident-but-wrong | miss |",
+        "|---|---|---|---|---|---|",
+    ]
+    for key, name in (("", "generated"), ("replicas", "replicas"), ("ood", "OOD")):
+        part = report if key == "" else report.get(key)
+        if part is None or "lighting" not in part:
+            continue
+        rows = [*part["lighting"].items(), ("overall", part["overall"])]
+        for light, r in rows:
+            lines.append(
+                f"| {name} | {light} | {r['n']} | {cell(r, 'accuracy', 'accuracy_ci')} | "
+                f"{cell(r, 'wrong_rate', 'wrong_ci')} | {cell(r, 'miss_rate', 'miss_ci')} |"
+            )
+    return "\n".join(lines)
+
+
+def _run_ood(
+    frames_per_lighting: int, backend: str, seed: int | None, workers: int, encoding: str
+) -> dict[str, Any]:
+    """The out-of-distribution set's figures (``evaluation.ood``, imported only here: no
+    training, tuning or model-selection path imports it)."""
+    from evaluation.ood.run import run_ood_eval
+
+    return run_ood_eval(
+        frames_per_lighting=frames_per_lighting,
+        backend=backend,
+        seed=seed,
+        workers=workers,
+        encoding=encoding,
+    )
 
 
 def perception_eval(
     frames_per_lighting: Annotated[
-        int, typer.Option("--frames-per-lighting", help="Frames per lighting condition.")
+        int,
+        typer.Option(
+            "--frames-per-lighting",
+            help="Single frames per lighting (each case4 layout adds a motion pair); OOD: "
+            "requests per lighting.",
+        ),
     ] = 300,
     backend: Annotated[str, typer.Option("--backend", help="Perception backend.")] = "detector",
     seed_start: Annotated[
@@ -307,14 +442,46 @@ def perception_eval(
             help="raw (as rendered; what a PNG carries) or jpeg (what the bus carries).",
         ),
     ] = "raw",
+    which: Annotated[
+        str,
+        typer.Option(
+            "--set",
+            help="generated (generated layouts and the replicas), ood (the out-of-distribution "
+            "set) or all (both, side by side).",
+        ),
+    ] = "generated",
+    ood_seed: Annotated[
+        int | None,
+        typer.Option("--ood-seed", help="Seed of the out-of-distribution set (default: its own)."),
+    ] = None,
+    replicas: Annotated[
+        bool, typer.Option("--replicas/--no-replicas", help="Score the four replica scenes.")
+    ] = True,
+    replica_seconds: Annotated[
+        int, typer.Option("--replica-seconds", help="Frames per replica (one per second).")
+    ] = REPLICA_SECONDS,
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:
-    """Case accuracy of the perception pipeline on fresh frames of unseen seeds, per lighting."""
+    """Strict case accuracy of the perception pipeline (right, confident-but-wrong, miss) on
+    fresh frames of unseen seeds, per lighting; the replicas; the out-of-distribution set."""
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    if which not in ("generated", "ood", "all"):
+        raise typer.BadParameter("must be generated, ood or all", param_hint="--set")
     try:
-        report = run_perception_eval(
-            frames_per_lighting, backend, seed_start, workers, encoding=encoding
-        )
+        report: dict[str, Any] = {}
+        if which in ("generated", "all"):
+            report = run_perception_eval(
+                frames_per_lighting,
+                backend,
+                seed_start,
+                workers,
+                encoding=encoding,
+                replicas=replicas,
+                replica_seconds=replica_seconds,
+            )
+        if which in ("ood", "all"):
+            report["ood"] = _run_ood(frames_per_lighting, backend, ood_seed, workers, encoding)
+            report.setdefault("scoring", SCORING_RULE)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     typer.echo(json.dumps(report, indent=2) if as_json else format_report(report))
