@@ -244,7 +244,7 @@ def run_trial(spec: TrialSpec) -> dict[str, Any]:
     if spec.time_limit_s is not None:
         limit = min(scenario.time_limit_s, spec.time_limit_s)
         scenario = scenario.model_copy(update={"time_limit_s": limit})
-    true_case = scenario.family
+    true_case: str = scenario.family
     perceived: dict[str, Any] | None = None
     if spec.params_set is not None:
         params = ImpedanceParams(*spec.params_set)

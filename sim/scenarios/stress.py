@@ -413,9 +413,9 @@ def generate_stress(name: str, seed: int, footprint: Footprint | None = None) ->
     rng = stream(name, seed)
     if name == "mixed":
         pick = ("cross", "aisle", "agile", "clutter", "degraded")[int(rng.integers(0, 5))]
-        sc = generate_stress(pick, seed, fp)
-        return sc.model_copy(
-            update={"name": "mixed", "suite": "mixed", "description": f"mixed: {sc.description}"}
+        drawn = generate_stress(pick, seed, fp)
+        return drawn.model_copy(
+            update={"name": "mixed", "suite": "mixed", "description": f"mixed: {drawn.description}"}
         )
     if name == "degraded":
         return _degraded(rng, fp, seed)
