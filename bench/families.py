@@ -1,6 +1,6 @@
 """Success and clean-success rates over seeded layouts of every family.
 
-    .venv/bin/python bench/families.py --seeds 100 --workers 2 --out runs/bench_families.json
+    .venv/bin/python bench/families.py --seeds 100 --first-seed 20000 --workers 2 --out runs/bench_families.json
 
 Each seed of each family is one headless run with the family's oracle parameters;
 rates are printed with 95% Wilson intervals, failures listed with their reason.
@@ -51,7 +51,7 @@ def _one(job: tuple[str, int]) -> dict[str, object]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=100)
-    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--first-seed", type=int, default=20_000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--families", default=",".join(SCENARIO_NAMES))
     ap.add_argument("--out", type=Path, default=None)
