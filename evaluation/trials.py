@@ -39,6 +39,7 @@ their start-up; ``executor="ray"`` sends the same function to a Ray cluster.
 from __future__ import annotations
 
 import atexit
+import functools
 import logging
 import math
 import multiprocessing as mp
@@ -234,13 +235,21 @@ def perceive_trial(scenario: Any, lighting: str, seed: int) -> dict[str, Any]:
     }
 
 
+@functools.lru_cache(maxsize=256)
+def _layout(scenario: str, seed: int) -> Any:
+    """A family's layout for a seed, drawn once per process: a suite flies the same seeds in
+    every setting, and a layout (a frozen model) is the same however often it is drawn."""
+    from sim.scenarios.generate import generate
+
+    return generate(scenario, seed)
+
+
 def run_trial(spec: TrialSpec) -> dict[str, Any]:
     """Run one trial and return its row (the keys of :data:`COLUMNS`)."""
     from evaluation.scoring import score_answer
     from sim.runner import Runner, make_config
-    from sim.scenarios.generate import generate
 
-    scenario = generate(spec.scenario, spec.seed)
+    scenario = _layout(spec.scenario, spec.seed)
     if spec.time_limit_s is not None:
         limit = min(scenario.time_limit_s, spec.time_limit_s)
         scenario = scenario.model_copy(update={"time_limit_s": limit})

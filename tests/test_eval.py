@@ -135,7 +135,8 @@ def test_eval_refuses_bad_options(args: list[str], message: str) -> None:
 
 def test_ray_executor_gives_the_rows_of_the_local_one() -> None:
     pytest.importorskip("ray")
-    specs = [TrialSpec("case1", s) for s in (3, 4)]
+    # short runs: what is compared is the executor, not the method
+    specs = [TrialSpec("case1", s, time_limit_s=2.0) for s in (3, 4)]
     via_ray = run_trials(specs, workers=1, executor="ray")
     local = run_trials(specs, workers=1)
     assert [_strip(r) for r in via_ray] == [_strip(r) for r in local]
