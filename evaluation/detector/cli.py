@@ -35,6 +35,8 @@ from typing import Annotated, Any
 
 import typer
 
+from evaluation.seeds import HELD_OUT
+
 logger = logging.getLogger(__name__)
 
 CASES: tuple[str, ...] = ("I", "II", "III", "IV", "V", "VI")
@@ -42,6 +44,8 @@ CASES: tuple[str, ...] = ("I", "II", "III", "IV", "V", "VI")
 EVAL_FAMILIES: tuple[str, ...] = ("case1", "case2", "case3", "case4", "case5", "case6")
 # the evaluation seeds stay below this (training uses it and above)
 EVAL_SEED_LIMIT = 1_000_000
+# the first held-out layout seed: reported figures start there
+HELD_OUT_SEED0 = HELD_OUT.start
 # sim time between the two frames of a motion request [s]
 MOTION_GAP_S = 1.0
 # a motion pair must show a mover shift at least this far [m] (it pauses near agents)
@@ -237,7 +241,7 @@ def _replica_requests(res: dict[str, Any], light: str) -> list[tuple[list[Any], 
 def run_perception_eval(
     frames_per_lighting: int = 300,
     backend: str = "detector",
-    seed_start: int = 0,
+    seed_start: int = HELD_OUT_SEED0,
     workers: int = 2,
     progress: bool = True,
     encoding: str = "raw",
@@ -432,8 +436,11 @@ def perception_eval(
     ] = 300,
     backend: Annotated[str, typer.Option("--backend", help="Perception backend.")] = "detector",
     seed_start: Annotated[
-        int, typer.Option("--seed-start", help="First layout seed (< 1000000).")
-    ] = 0,
+        int,
+        typer.Option(
+            "--seed-start", help="First layout seed (< 1000000; default: the held-out range)."
+        ),
+    ] = HELD_OUT_SEED0,
     workers: Annotated[int, typer.Option("--workers", help="Rendering processes (<= 2).")] = 2,
     encoding: Annotated[
         str,
