@@ -79,11 +79,7 @@ def figure(res: dict[str, Any], path: Path) -> Path:
     ax.set_title("Clean success per family and setting (held-out seeds, 95% Wilson intervals)")
     ax.legend(ncol=len(settings), fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.08))
     fig.tight_layout()
-
-    def save(fh: Any) -> None:
-        fig.savefig(fh, format="png")
-
-    atomic_write(path, save)
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png"))
     plt.close(fig)
     return path
 

@@ -319,6 +319,20 @@ def place_on_route(
     return None
 
 
+def place_shorts(rng: np.random.Generator, course: Course, n: int) -> list[Obstacle2D] | None:
+    """``n`` short obstacles (``box_0`` ..) along the route by :func:`place_on_route`, or None
+    when one does not fit."""
+    shorts: list[Obstacle2D] = []
+    placed: list[float] = []
+    for k in range(n):
+        got = place_on_route(rng, course, rand_short(rng, f"box_{k}"), shorts, placed)
+        if got is None:
+            return None
+        shorts.append(got[0])
+        placed.append(got[1])
+    return shorts
+
+
 def along_route_mover(
     rng: np.random.Generator, course: Course, ob: Obstacle2D
 ) -> dict[str, Any] | None:
@@ -400,15 +414,9 @@ def _draw(
     _place_tall(rng, spec, course)
     if not route(course, footprint):
         return None
-    n_short = int(rng.integers(spec.short[0], spec.short[1] + 1))
-    shorts: list[Obstacle2D] = []
-    placed: list[float] = []
-    for k in range(n_short):
-        got = place_on_route(rng, course, rand_short(rng, f"box_{k}"), shorts, placed)
-        if got is None:
-            return None
-        shorts.append(got[0])
-        placed.append(got[1])
+    shorts = place_shorts(rng, course, int(rng.integers(spec.short[0], spec.short[1] + 1)))
+    if shorts is None:
+        return None
     movers: list[dict[str, Any]] = []
     for ob in shorts[: spec.moving]:
         mv = along_route_mover(rng, course, ob)

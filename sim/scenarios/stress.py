@@ -58,6 +58,7 @@ from sim.scenarios.layout import (
     footprint_gap,
     generate_family,
     place_on_route,
+    place_shorts,
     rand_short,
     rand_tall,
     route,
@@ -106,6 +107,30 @@ def _family(tall: list[Obstacle2D], short: list[Obstacle2D], moving: int) -> str
     return case_of(len(tall), len(short), moving) or FALLBACK_CASE
 
 
+def _finish(
+    course: Course,
+    fp: Footprint,
+    shorts: list[Obstacle2D],
+    movers: list[dict[str, Any]],
+    name: str,
+    seed: int,
+    **fields: Any,
+) -> Scenario | None:
+    """A stress family's draw through ``layout.finish``, with its name, suite and the case
+    its counts fit."""
+    return finish(
+        course,
+        fp,
+        [*course.tall, *shorts],
+        movers,
+        name=name,
+        suite=name,
+        family=_family(course.tall, shorts, len(movers)),
+        seed=seed,
+        **fields,
+    )
+
+
 def _tall_beside(rng: np.random.Generator, course: Course, n: int) -> None:
     start, axis = course.start, course.axis
     left = np.array([-axis[1], axis[0]])
@@ -129,14 +154,10 @@ def _draw_cross(rng: np.random.Generator, fp: Footprint, seed: int) -> Scenario 
     _tall_beside(rng, course, int(rng.integers(0, 2)))
     if not route(course, fp):
         return None
-    shorts: list[Obstacle2D] = []
-    placed: list[float] = []
-    if rng.random() < 0.5:
-        got = place_on_route(rng, course, rand_short(rng, "box_0"), shorts, placed)
-        if got is None:
-            return None
-        shorts.append(got[0])
-        placed.append(got[1])
+    placed_shorts = place_shorts(rng, course, 1 if rng.random() < 0.5 else 0)
+    if placed_shorts is None:
+        return None
+    shorts = placed_shorts
     movers: list[dict[str, Any]] = []
     for k in range(int(rng.integers(1, 4))):
         ob0 = rand_short(rng, f"cart_{k}", half=(0.15, 0.35))
@@ -175,15 +196,13 @@ def _draw_cross(rng: np.random.Generator, fp: Footprint, seed: int) -> Scenario 
         )
     if not movers:
         return None
-    return finish(
+    return _finish(
         course,
         fp,
-        [*course.tall, *shorts],
+        shorts,
         movers,
-        name="cross",
-        suite="cross",
-        family=_family(course.tall, shorts, len(movers)),
-        seed=seed,
+        "cross",
+        seed,
         description=f"crossing traffic (seed {seed}): {len(movers)} movers",
     )
 
@@ -255,15 +274,13 @@ def _draw_aisle(rng: np.random.Generator, fp: Footprint, seed: int) -> Scenario 
         rows_s.append(s)
     if not rows_s:
         return None
-    return finish(
+    return _finish(
         course,
         fp,
-        [*course.tall, *shorts],
+        shorts,
         [],
-        name="aisle",
-        suite="aisle",
-        family=_family(course.tall, shorts, 0),
-        seed=seed,
+        "aisle",
+        seed,
         description=f"low shelving rows with gaps (seed {seed}): {len(rows_s)} rows",
     )
 
@@ -322,23 +339,16 @@ def _draw_agile(rng: np.random.Generator, fp: Footprint, seed: int) -> Scenario 
     course.tall = tall
     if not route(course, fp, v_max=AGILE_SPEED, a_max=AGILE_ACCEL):
         return None
-    shorts: list[Obstacle2D] = []
-    placed: list[float] = []
-    for k in range(int(rng.integers(1, 3))):
-        got = place_on_route(rng, course, rand_short(rng, f"box_{k}"), shorts, placed)
-        if got is None:
-            return None
-        shorts.append(got[0])
-        placed.append(got[1])
-    return finish(
+    shorts = place_shorts(rng, course, int(rng.integers(1, 3)))
+    if shorts is None:
+        return None
+    return _finish(
         course,
         fp,
-        [*course.tall, *shorts],
+        shorts,
         [],
-        name="agile",
-        suite="agile",
-        family=_family(course.tall, shorts, 0),
-        seed=seed,
+        "agile",
+        seed,
         description=f"agile drone, sharp turns (seed {seed})",
         drone={"max_speed": AGILE_SPEED, "max_accel": AGILE_ACCEL},
     )
@@ -369,15 +379,13 @@ def _draw_clutter(rng: np.random.Generator, fp: Footprint, seed: int) -> Scenari
                 break
     if len(shorts) < 5:
         return None
-    return finish(
+    return _finish(
         course,
         fp,
-        [*course.tall, *shorts],
+        shorts,
         [],
-        name="clutter",
-        suite="clutter",
-        family=_family(course.tall, shorts, 0),
-        seed=seed,
+        "clutter",
+        seed,
         description=f"clutter of {len(shorts)} short obstacles (seed {seed})",
     )
 
