@@ -1,6 +1,7 @@
 """Success and clean-success rates over seeded layouts of every family.
 
-    .venv/bin/python bench/families.py --seeds 100 --first-seed 20000 --workers 2 --out runs/bench_families.json
+    .venv/bin/python bench/families.py --seeds 100 --first-seed 20000 --workers 2 \
+        --out runs/bench_families.json
 
 Each seed of each family is one headless run with the family's oracle parameters;
 rates are printed with 95% Wilson intervals, failures listed with their reason.

@@ -21,19 +21,15 @@ counts fit; docs/DESIGN.md, "Scenarios"). A perceived trial's perception is scor
 (``evaluation.scoring``): right only when a confident answer was adopted and names the true
 case; flying the fallback is a miss; adopting another case is wrong.
 
-``follower="dwb"`` puts the baseline local planner (``agents.robot.local_planner``) on the
-robot in place of the method; the parameters are then only a label. A trial ends at its first
-collision (it has failed; the rest of the run would only cost time).
-
 Ablations replace the method's parts: ``impedance`` swaps the impedance link for a rigid follow
 (the reference is the drone's position plus the obstacle deflection), ``obstacle-links``
-switches the robot's obstacle links off (the safety layer still acts).
-
-Comparisons use the same seeds on both sides; rates carry 95% Wilson intervals (docs/DESIGN.md,
-"Metrics").
-Workers are spawned processes (PyBullet and the pipeline are per process; nothing is forked
-from a process holding either), kept for the life of the process so that later batches skip
-their start-up; ``executor="ray"`` sends the same function to a Ray cluster.
+switches the obstacle links off (the safety layer still acts); ``follower="dwb"`` puts the
+baseline planner (``agents.robot.local_planner``) on the robot, the parameters then only a
+label. A trial ends at its first collision. Comparisons use the same seeds on both sides; rates
+carry 95% Wilson intervals (docs/DESIGN.md, "Metrics"). Workers are spawned processes
+(PyBullet and the pipeline are per process; nothing is forked from a process holding either),
+kept for the life of the process so that later batches skip their start-up;
+``executor="ray"`` sends the same function to a Ray cluster.
 """
 
 from __future__ import annotations

@@ -341,7 +341,8 @@ def test_up_names_a_process_that_died_and_exits_non_zero() -> None:
     what status, puts it in the summary, and exits with status 1."""
     exe = Path(sys.executable).with_name("swarmvlm")
     proc = subprocess.Popen(
-        [str(exe), "up", "--scenario", "case1", "--perception", "off", "--json"],
+        # case6: the longest replica, so the run is still going when the robot is killed
+        [str(exe), "up", "--scenario", "case6", "--perception", "off", "--json"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -17,9 +17,10 @@ detector below it: they are the platform's, so the comparison is fair. One plan:
 
 **Costmap.** Every return of the latest scan is an obstacle, walls and mapped tall
 obstacles too. The footprint is the robot's rectangle (docs/DESIGN.md, "Frames and
-units"): a circle of its half-diagonal would not fit where the rectangle does. A pose is lethal when the
-rectangle grown by footprint_padding holds a return; returns are binned on a 0.05 m grid,
-one summed-area table per 5 degree orientation bin, so a pose's count is four look-ups.
+units"): a circle of its half-diagonal would not fit where the rectangle does. A pose is
+lethal when the rectangle grown by footprint_padding holds a return; returns are binned on
+a 0.05 m grid, one summed-area table per 5 degree orientation bin, so a pose's count is four
+look-ups.
 Every return within the padding counts, and one up to about 0.09 m beyond it may (a cell's
 diagonal and the bin's turn), as on Nav2's grid. A robot already holding returns within
 its padding may take the trajectories that bring no more within it. The inflation cost is
