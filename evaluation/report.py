@@ -116,14 +116,19 @@ def run_replicas(out_dir: Path) -> dict[str, dict[str, Any]]:
     return res
 
 
-def _bar_figure(
+def bar_figure(
     path: Path,
     groups: list[str],
     series: dict[str, list[dict[str, Any]]],
     ylabel: str,
     title: str,
     reference: float | None = None,
+    size: tuple[float, float] = (8, 3.6),
+    legend_below: bool = False,
 ) -> Path:
+    """Grouped bars of rates with their 95% Wilson intervals, one bar per series and group,
+    written atomically as a PNG; ``legend_below`` puts the legend in a row under the axes
+    (for many series)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -132,11 +137,11 @@ def _bar_figure(
 
     from shared.files import atomic_write
 
-    fig, ax = plt.subplots(figsize=(8, 3.6), dpi=120)
-    width = 0.8 / max(len(series), 1)
+    fig, ax = plt.subplots(figsize=size, dpi=120)
+    width = (0.85 if legend_below else 0.8) / max(len(series), 1)
     x = np.arange(len(groups))
     for i, (label, rates) in enumerate(series.items()):
-        vals = np.array([r["rate"] for r in rates])
+        vals = np.array([r["rate"] or 0.0 for r in rates])
         lo = vals - np.array([r["wilson95"][0] for r in rates])
         hi = np.array([r["wilson95"][1] for r in rates]) - vals
         ax.bar(
@@ -145,7 +150,8 @@ def _bar_figure(
             width,
             yerr=[lo, hi],
             label=label,
-            capsize=3,
+            capsize=1.5 if legend_below else 3,
+            error_kw={"lw": 0.6} if legend_below else None,
         )
     if reference is not None:
         ax.axhline(reference, color="k", ls="--", lw=1, label="paper")
@@ -153,13 +159,12 @@ def _bar_figure(
     ax.set_ylim(0, 1.05)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
-    ax.legend(loc="lower left", fontsize=8)
+    if legend_below:
+        ax.legend(ncol=len(series), fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.08))
+    else:
+        ax.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
-
-    def save(fh: Any) -> None:
-        fig.savefig(fh, format="png")
-
-    atomic_write(path, save)
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png"))
     plt.close(fig)
     return path
 
@@ -246,7 +251,7 @@ def run_suite(cfg: SuiteConfig, out_dir: Path, progress: bool = True) -> dict[st
     res["wall_s"] = time.monotonic() - t0
     # the figures of the report
     groups = [f"{f} ({family_case(f)})" for f in FAMILIES]
-    res["success_figure"] = _bar_figure(
+    res["success_figure"] = bar_figure(
         out_dir / "success_by_family.png",
         groups,
         {m: [nav[f][m]["summary"]["clean_success"] for f in FAMILIES] for m in modes},
@@ -255,7 +260,7 @@ def run_suite(cfg: SuiteConfig, out_dir: Path, progress: bool = True) -> dict[st
         reference=PAPER_SUCCESS[0] / PAPER_SUCCESS[1],
     )
     light = res["perception"]["lighting"]
-    res["perception_figure"] = _bar_figure(
+    res["perception_figure"] = bar_figure(
         out_dir / "perception_by_lighting.png",
         ["good", "poor"],
         {

@@ -99,6 +99,14 @@ def _settings_for(family: str) -> list[str]:
     return [s for s in SETTINGS if s != "oracle" or has_oracle(family)]
 
 
+def _oracle_row(family: str) -> str | None:
+    """The fixed row whose trials are the family's oracle trials (the six families' own
+    case), or None where the oracle flies on its own (``degraded``: per layout) or not at all."""
+    from sim.scenarios import FAMILY_OF
+
+    return f"fixed:{FAMILY_OF[family]}" if family in FAMILY_OF else None
+
+
 def _run(cfg: StressConfig, specs: list[TrialSpec], desc: str, progress: bool) -> list[Any]:
     return run_trials(specs, cfg.workers, cfg.executor, cfg.address, progress, desc=desc)
 
@@ -133,18 +141,16 @@ def run_family(cfg: StressConfig, family: str, progress: bool) -> dict[str, Any]
     out: dict[str, Any] = {"best": best, "selection": select, "settings": {}, "seconds": {}}
     rows_of: dict[str, list[dict[str, Any]]] = {}
     # every setting's trials in one batch, so the workers stay busy
-    flown = [s for s in _settings_for(family) if not (s == "oracle" and family != "degraded")]
+    same_as = _oracle_row(family)
+    flown = [s for s in _settings_for(family) if not (s == "oracle" and same_as)]
     specs = [_spec(cfg, family, seed, setting, best) for setting in flown for seed in seeds]
     t0 = time.monotonic()
     rows = _run(cfg, specs, f"{family}: held-out", progress)
     out["seconds"]["held_out"] = time.monotonic() - t0
     for i, setting in enumerate(flown):
         rows_of[setting] = rows[i * len(seeds) : (i + 1) * len(seeds)]
-    if has_oracle(family) and family != "degraded":
-        # the six families' oracle is the fixed row of their case: the same trials
-        from sim.scenarios import FAMILY_OF
-
-        rows_of["oracle"] = rows_of[f"fixed:{FAMILY_OF[family]}"]
+    if same_as:
+        rows_of["oracle"] = rows_of[same_as]
     out["flown"] = len(specs)
     for setting in _settings_for(family):
         out["settings"][setting] = summarise(rows_of[setting])
@@ -197,7 +203,6 @@ def budget(res: dict[str, Any]) -> dict[str, Any]:
     total_s = 0.0
     held_s = 0.0
     held_trials = 0
-    select_trials = 0
     select_s = 0.0
     for f, d in res["families"].items():
         secs = d["seconds"]["held_out"] + d["seconds"]["selection"]
@@ -208,7 +213,6 @@ def budget(res: dict[str, Any]) -> dict[str, Any]:
         total_s += secs
         held_s += d["seconds"]["held_out"]
         held_trials += n_held
-        select_trials += n_sel
         select_s += d["seconds"]["selection"]
     per_min = 60.0 * total_trials / total_s if total_s else 0.0
     held_per_setting = held_trials / max(1, res["config"]["trials"])

@@ -46,42 +46,22 @@ def _num(x: Any, digits: int = 3) -> str:
 
 def figure(res: dict[str, Any], path: Path) -> Path:
     """Clean success per family and setting, with 95 % Wilson intervals."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from shared.files import atomic_write
+    from evaluation.report import bar_figure
 
     fams = list(res["families"])
     settings = [s for s in LABELS if s != "oracle"]
-    fig, ax = plt.subplots(figsize=(14, 4.2), dpi=110)
-    width = 0.85 / len(settings)
-    x = np.arange(len(fams))
-    for i, s in enumerate(settings):
-        rates = [res["families"][f]["settings"][s]["clean_success"] for f in fams]
-        vals = np.array([r["rate"] or 0.0 for r in rates])
-        lo = vals - np.array([r["wilson95"][0] for r in rates])
-        hi = np.array([r["wilson95"][1] for r in rates]) - vals
-        ax.bar(
-            x + (i - (len(settings) - 1) / 2) * width,
-            vals,
-            width,
-            yerr=[lo, hi],
-            label=LABELS[s],
-            capsize=1.5,
-            error_kw={"lw": 0.6},
-        )
-    ax.set_xticks(x, fams)
-    ax.set_ylim(0, 1.05)
-    ax.set_ylabel("clean success")
-    ax.set_title("Clean success per family and setting (held-out seeds, 95% Wilson intervals)")
-    ax.legend(ncol=len(settings), fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.08))
-    fig.tight_layout()
-    atomic_write(path, lambda fh: fig.savefig(fh, format="png"))
-    plt.close(fig)
-    return path
+    return bar_figure(
+        path,
+        fams,
+        {
+            LABELS[s]: [res["families"][f]["settings"][s]["clean_success"] for f in fams]
+            for s in settings
+        },
+        "clean success",
+        "Clean success per family and setting (held-out seeds, 95% Wilson intervals)",
+        size=(14, 4.2),
+        legend_below=True,
+    )
 
 
 def _family_table(name: str, d: dict[str, Any]) -> list[str]:

@@ -41,6 +41,36 @@ TRACK_SPACING_M = 0.05
 TRACK_POINTS = 400
 
 
+class GroundTrack:
+    """The drone's ground track as the robot keeps it: points at least ``TRACK_SPACING_M``
+    apart, the last ``TRACK_POINTS`` of them. The method and the baseline planner both follow
+    it from the robot onward."""
+
+    def __init__(self) -> None:
+        self._points: list[FloatArray] = []
+        # the track as one array (K, 2), built when first needed after it grows
+        self._array: FloatArray | None = None
+
+    def add(self, p_d: FloatArray) -> None:
+        """Take the drone's ground position (2,) of this control period."""
+        last = self._points[-1] if self._points else None
+        if last is None or math.hypot(last[0] - p_d[0], last[1] - p_d[1]) >= TRACK_SPACING_M:
+            self._points.append(p_d.copy())
+            if len(self._points) > TRACK_POINTS:
+                del self._points[0]
+            self._array = None
+
+    def ahead_of(self, pos: FloatArray) -> FloatArray:
+        """The track (K, 2) from its point nearest ``pos`` on (read-only; empty at first)."""
+        if self._array is None:
+            self._array = np.array(self._points).reshape(-1, 2)
+            self._array.setflags(write=False)
+        track = self._array
+        if len(track):
+            track = track[int(np.argmin(row_norms(track - pos))) :]
+        return track
+
+
 @dataclass(frozen=True)
 class RobotAgentConfig:
     footprint: Footprint = field(default_factory=Footprint)
@@ -112,9 +142,7 @@ class RobotAgent:
         self._points = np.zeros((0, 2))
         self._prev_ref: FloatArray | None = None
         self._delta = np.zeros(2)
-        self._track: list[FloatArray] = []
-        # the track as one array (K, 2), built when first needed after it grows
-        self._track_array: FloatArray | None = None
+        self.track = GroundTrack()
 
     def set_map(self, tall: list[Obstacle2D]) -> None:
         self.tall = list(tall)
@@ -131,13 +159,7 @@ class RobotAgent:
 
     def _route(self, pos: FloatArray, drone_route_w: FloatArray | None) -> FloatArray:
         """The drone's track from the robot onward, then its planned route (K, 2)."""
-        if self._track_array is None:
-            self._track_array = np.array(self._track).reshape(-1, 2)
-            self._track_array.setflags(write=False)
-        track = self._track_array
-        if len(track):
-            i = int(np.argmin(row_norms(track - pos)))
-            track = track[i:]
+        track = self.track.ahead_of(pos)
         ahead = np.zeros((0, 2)) if drone_route_w is None else np.asarray(drone_route_w)
         route = np.vstack([track, ahead]) if len(ahead) else track
         if len(route) < 2:
@@ -187,12 +209,7 @@ class RobotAgent:
         speed = float(np.dot(vel, heading))
         p_d = np.asarray(drone_pos_w, dtype=float)[:2]
         v_d = np.asarray(drone_vel_w, dtype=float)[:2]
-        last = self._track[-1] if self._track else None
-        if last is None or math.hypot(last[0] - p_d[0], last[1] - p_d[1]) >= TRACK_SPACING_M:
-            self._track.append(p_d.copy())
-            if len(self._track) > TRACK_POINTS:
-                del self._track[0]
-            self._track_array = None
+        self.track.add(p_d)
         if scan is not None:
             self.observe_scan(scan, speed, self._route(pos, drone_route_w), pos, yaw)
         delta = self._delta if cfg.obstacle_links else np.zeros(2)

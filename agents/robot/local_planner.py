@@ -74,7 +74,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.robot.agent import TRACK_POINTS, TRACK_SPACING_M, RobotAgentConfig, RobotCommand, Scan
+from agents.robot.agent import GroundTrack, RobotAgentConfig, RobotCommand, Scan
 from agents.robot.obstacle_links import Link, scan_points
 from agents.robot.safety import SafetyLayer, StuckDetector
 from shared.geometry import Arena, FloatArray, Obstacle2D, row_norms
@@ -318,8 +318,7 @@ class DwbFollower:
         self.costmap = FootprintCostmap(size, p.resolution, p.orientation_bins)
         self._half = (fp.half_length + p.footprint_padding, fp.half_width + p.footprint_padding)
         self._steps = max(1, int(round(p.sim_time / p.time_granularity)))
-        self._track: list[FloatArray] = []
-        self._track_array: FloatArray | None = None
+        self.track = GroundTrack()
         self._cmd = (0.0, 0.0)
         self.plan: Plan | None = None
         self.oscillation = Oscillation(p.oscillation_reset_dist, p.oscillation_reset_angle)
@@ -341,11 +340,7 @@ class DwbFollower:
     ) -> tuple[FloatArray, FloatArray, float]:
         """The path from the robot on (K, 2), its arc lengths (K,), and the arc length that
         caps the local goal (the drone's, or the path's end once the drone has arrived)."""
-        if self._track_array is None:
-            self._track_array = np.array(self._track).reshape(-1, 2)
-        track = self._track_array
-        if len(track):
-            track = track[int(np.argmin(row_norms(track - pos))) :]
+        track = self.track.ahead_of(pos)
         parts = [track, p_d[None]]
         if route is not None and len(route):
             parts.append(np.asarray(route, dtype=float).reshape(len(route), -1)[:, :2])
@@ -456,12 +451,7 @@ class DwbFollower:
         cfg = self.cfg
         pos = np.asarray(pos_w, dtype=float)[:2]
         p_d = np.asarray(drone_pos_w, dtype=float)[:2]
-        last = self._track[-1] if self._track else None
-        if last is None or math.hypot(last[0] - p_d[0], last[1] - p_d[1]) >= TRACK_SPACING_M:
-            self._track.append(p_d.copy())
-            if len(self._track) > TRACK_POINTS:
-                del self._track[0]
-            self._track_array = None
+        self.track.add(p_d)
         if scan is not None:
             pts, ok = scan_points(scan.origin_w, scan.yaw, scan.angles, scan.ranges, scan.max_range)
             self.costmap.update(pts[ok], pos)
