@@ -41,7 +41,7 @@ from shared.geometry import Arena, Footprint, Obstacle2D
 from shared.params import TABLE_I
 from sim.physics.lidar import cast
 
-CFG = ObstacleLinkConfig()
+CFG = ObstacleLinkConfig(room_aware=False)  # the paper's swerve; the room rule: test_swerve_room.py
 FP = Footprint()
 PARAMS = TABLE_I["I"]  # t_s = 8 m / d = 3.2 s, f_coeff = 0.68
 ANGLES = np.linspace(-math.pi, math.pi, 360, endpoint=False)

@@ -33,6 +33,7 @@ Pure numpy: the scan arrives as arrays.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -75,6 +76,15 @@ class ObstacleLinkConfig:
     velocity_filter_s: float = 0.4
     # add an approaching obstacle's closing speed to the look-ahead
     use_closing_speed: bool = True
+    # bound each swerve by the free room on its side and take the other side when that
+    # passes clearly wider (False: the paper's k_impF * r_imp, always away)
+    room_aware: bool = True
+    # the clearance [m] a swerve must leave, beyond the footprint's half-width, to the
+    # obstacle and to every wall and tall obstacle, before the paper's swerve is replaced
+    room_margin: float = 0.2
+    # widest swerve searched [m] and the step of that search [m]
+    room_search_m: float = 1.5
+    room_step_m: float = 0.05
 
     def __post_init__(self) -> None:
         if self.margin < 0 or self.v_nominal <= 0 or self.cluster_gap <= 0:
@@ -368,12 +378,85 @@ class ObstacleLinks:
                     if room_right > room_left + 0.01:
                         side = -1.0
             k_impf = deflection_gain(params.f_coeff, speed, cfg.v_nominal)
-            deflection = side * k_impf * r_imp * left
+            magnitude = k_impf * r_imp
+            if cfg.room_aware and room is not None:
+                stretch = route_stretch(path, s_robot, s_obs, self.cfg.room_step_m * 5)
+                side, magnitude = self._roomy_swerve(
+                    room, foot, left, side, magnitude, lateral_pass, tr.radius, stretch
+                )
+            deflection = side * magnitude * left
             self.links[tr.track_id] = Link(
                 tr.track_id, tr.center.copy(), tr.radius, r_imp, deflection, d_hat.copy(), t, k_impf
             )
             self.formed_count += 1
         return self.delta
+
+
+    def _roomy_swerve(
+        self,
+        room: Callable[[FloatArray], float],
+        foot: FloatArray,
+        left: FloatArray,
+        side: float,
+        magnitude: float,
+        lateral_pass: float,
+        r_o: float,
+        stretch: FloatArray,
+    ) -> tuple[float, float]:
+        """(side, magnitude) of the swerve, the paper's unless it leaves too little room.
+
+        For a signed offset ``o`` of the reference from the route (left positive) the robot
+        passes the obstacle's predicted centre with clearance
+        ``c_obs(o) = |o - lateral_pass| - r_o - half_width`` and the nearest wall or tall
+        obstacle with ``c_map(o) = min_q room(q + o left) - half_width`` over the points
+        ``q`` of ``stretch``, the route from the robot to the obstacle (the swerve holds
+        over all of it). The paper's offset
+        ``o* = side k_impF r_imp`` is kept when ``min(c_obs, c_map) >= comfort``; otherwise
+        the offset nearest ``o*`` that reaches ``comfort``; when none does, the one with the
+        largest ``min(c_obs, c_map)``.
+        """
+        cfg = self.cfg
+        hw = self.footprint.half_width
+        steps = int(round(cfg.room_search_m / cfg.room_step_m))
+        offsets = np.concatenate(
+            [[side * magnitude], np.arange(-steps, steps + 1) * cfg.room_step_m]
+        )
+        c_obs = np.abs(offsets - lateral_pass) - r_o - hw
+        # every point of the stretch, at every offset: (stretch, offsets, 2)
+        pts = stretch[:, None, :] + offsets[None, :, None] * left[None, None, :]
+        free = _many(room)(pts.reshape(-1, 2)).reshape(len(stretch), len(offsets))
+        c_map = free.min(axis=0) - hw
+        worst = np.minimum(c_obs, c_map)
+        if worst[0] >= cfg.room_margin:
+            return side, magnitude
+        ok = worst >= cfg.room_margin
+        if np.any(ok):
+            far = np.where(ok, np.abs(offsets - offsets[0]), np.inf)
+            pick = int(np.argmin(far))
+        else:
+            pick = int(np.argmax(worst))
+        o = float(offsets[pick])
+        return (1.0 if o >= 0.0 else -1.0), abs(o)
+
+
+def _many(room: Callable[[FloatArray], float]) -> Callable[[FloatArray], FloatArray]:
+    """The vectorised form of a room function (its ``many``), or a loop over points."""
+    many = getattr(room, "many", None)
+    if many is not None:
+        return many  # type: ignore[no-any-return]
+    return lambda pts: np.array([room(p) for p in pts])
+
+
+def route_stretch(path_w: FloatArray, s0: float, s1: float, step: float) -> FloatArray:
+    """Points (N >= 2, 2) of a polyline between arc lengths ``s0`` and ``s1``, ``step`` apart."""
+    seg = row_norms(np.diff(path_w, axis=0))
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    n = max(2, int(math.ceil(abs(s1 - s0) / step)) + 1)
+    s = np.linspace(s0, s1, n)
+    out: FloatArray = np.column_stack(
+        [np.interp(s, cum, path_w[:, 0]), np.interp(s, cum, path_w[:, 1])]
+    )
+    return out
 
 
 def project_on_polyline(
@@ -398,12 +481,23 @@ def project_on_polyline(
 
 def room_function(tall: list[Obstacle2D], arena: Arena) -> Callable[[FloatArray], float]:
     """Free distance [m] at a point to the nearest wall or tall obstacle."""
+    many = room_many(tall, arena)
 
     def room(point: FloatArray) -> float:
-        p = np.asarray(point, dtype=float)[None, :]
-        best = float(arena.wall_distance(p)[0])
+        return float(many(np.asarray(point, dtype=float)[None, :2])[0])
+
+    room.many = many  # type: ignore[attr-defined]
+    return room
+
+
+def room_many(tall: list[Obstacle2D], arena: Arena) -> Callable[[FloatArray], FloatArray]:
+    """Free distances [m] at points (N, 2) to the nearest wall or tall obstacle, (N,)."""
+
+    def many(points: FloatArray) -> FloatArray:
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        best: FloatArray = arena.wall_distance(p)
         for ob in tall:
-            best = min(best, float(ob.distance(p)[0]))
+            best = np.minimum(best, ob.distance(p))
         return best
 
-    return room
+    return many
