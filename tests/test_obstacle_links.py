@@ -25,10 +25,8 @@ import numpy as np
 import pytest
 
 from agents.robot.obstacle_links import (
-    Cluster,
     ObstacleLinkConfig,
     ObstacleLinks,
-    ObstacleTracker,
     Track,
     cluster_scan,
     deflection_gain,
@@ -37,6 +35,7 @@ from agents.robot.obstacle_links import (
     project_on_polyline,
     room_function,
 )
+from agents.robot.obstacle_tracks import Cluster, ObstacleTracker
 from shared.geometry import Arena, Footprint, Obstacle2D
 from shared.params import TABLE_I
 from sim.physics.lidar import cast

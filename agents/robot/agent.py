@@ -23,18 +23,31 @@ from agents.robot.obstacle_links import (
     Link,
     ObstacleLinkConfig,
     ObstacleLinks,
-    ObstacleTracker,
     cluster_scan,
     mapped_beams,
+    project_on_polyline,
     room_function,
     scan_points,
 )
+from agents.robot.obstacle_tracks import ObstacleTracker, Track
 from agents.robot.safety import SafetyConfig, SafetyLayer, StuckDetector
 from agents.robot.tracker import DiffDrive, ReferenceTracker, TrackerConfig
+from agents.robot.yielding import YieldConfig, Yielder
 from shared.geometry import Arena, FloatArray, Footprint, Obstacle2D, row_norms
 from shared.params import ActiveParams
 
 logger = logging.getLogger(__name__)
+
+
+def crosses(track: Track, route_w: FloatArray) -> bool:
+    """Whether a moving track goes more across the route than along it, where it meets it."""
+    if not track.moving:
+        return False
+    _, _, d_hat = project_on_polyline(track.center, route_w)
+    along = abs(float(np.dot(track.velocity, d_hat)))
+    across = abs(float(d_hat[0] * track.velocity[1] - d_hat[1] * track.velocity[0]))
+    return across > along
+
 
 # The drone's ground track is kept as points this far apart, this many at most.
 TRACK_SPACING_M = 0.05
@@ -78,6 +91,7 @@ class RobotAgentConfig:
     links: ObstacleLinkConfig = field(default_factory=ObstacleLinkConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     drive: DiffDrive = field(default_factory=DiffDrive)
+    yielding: YieldConfig = field(default_factory=YieldConfig)
     # F_ext = -c_link * v_d [N*s/m]
     c_link: float = 1.0
     # control period [s]
@@ -143,6 +157,11 @@ class RobotAgent:
         self._prev_ref: FloatArray | None = None
         self._delta = np.zeros(2)
         self.track = GroundTrack()
+        self.yielder = Yielder(cfg.yielding, cfg.footprint)
+        # the speed cap that crossing traffic sets [m/s] and the escape speed, per scan
+        self._cap = math.inf
+        self._escape: float | None = None
+        self._tracks: list[Track] = []
 
     def set_map(self, tall: list[Obstacle2D]) -> None:
         self.tall = list(tall)
@@ -187,8 +206,19 @@ class RobotAgent:
             points=(pts, valid),
         )
         tracks = self.obstacles.update(scan.t, clusters)
+        self._tracks = tracks
+        route = np.asarray(route_w, dtype=float).reshape(-1, 2)
+        linked = tracks
+        self._cap, self._escape = math.inf, None
+        if self.cfg.yielding.enabled and any(tr.moving for tr in tracks) and len(route) >= 2:
+            s_robot = project_on_polyline(pos_w, route)[0]
+            conflicts = self.yielder.conflicts_on(scan.t, route, s_robot, tracks)
+            self._cap = self.yielder.speed_cap(s_robot, conflicts)
+            self._escape = self.yielder.escape(scan.t, pos_w, yaw, speed, tracks)
+            # a mover that crosses the route is let pass, not swerved round
+            linked = [tr for tr in tracks if not crosses(tr, route)]
         self._delta = self.links.update(
-            scan.t, pos_w, yaw, speed, route_w, tracks, self.active.params, self._room
+            scan.t, pos_w, yaw, speed, route_w, linked, self.active.params, self._room
         )
 
     def tick(
@@ -221,8 +251,18 @@ class RobotAgent:
         ref_vel = np.zeros(2) if self._prev_ref is None else (x_ref - self._prev_ref) / cfg.dt
         self._prev_ref = x_ref.copy()
         d_goal = math.hypot(self.goal[0] - pos[0], self.goal[1] - pos[1])
+        v_before = self.tracker.last_v
         v, w = self.tracker.command(cfg.dt, pos, yaw, x_ref, ref_vel, v_d)
-        v, w, intervened = self.safety.filter(pos, yaw, v, w, self._points)
+        self.yielder.yielding = self.yielder.escaping = False
+        if self._escape is not None:
+            v, w = self.tracker.limit(cfg.dt, self._escape, v_before), 0.0
+            self.yielder.escaping = True
+            self.yielder.escape_ticks += 1
+        elif v > self._cap:
+            v = self.tracker.limit(cfg.dt, self._cap, v_before)
+            self.yielder.yielding = True
+            self.yielder.yield_ticks += 1
+        v, w, intervened = self.safety.filter(pos, yaw, v, w, self._points, self._moving_points())
         stuck = self.stuck.update(t, d_goal, done=d_goal <= cfg.goal_tolerance)
         wl, wr = cfg.drive.wheel_speeds(v, w)
         return RobotCommand(
@@ -271,6 +311,16 @@ class RobotAgent:
             False,
             self.safety.last_clearance,
         )
+
+    def _moving_points(self) -> tuple[FloatArray, FloatArray] | None:
+        """The returns of the moving tracks (M, 2) and each one's velocity (M, 2), for the
+        safety layer's time-aligned check (docs/DESIGN.md, "Moving obstacles")."""
+        moving = [tr for tr in self._tracks if tr.moving and len(tr.points)]
+        if not moving:
+            return None
+        pts = np.vstack([tr.points for tr in moving])
+        vel = np.vstack([np.repeat(tr.velocity[None, :], len(tr.points), axis=0) for tr in moving])
+        return pts, vel
 
     def set_goal(self, goal_w: FloatArray) -> None:
         self.goal = np.asarray(goal_w, dtype=float)[:2].copy()

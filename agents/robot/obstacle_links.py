@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.robot.obstacle_tracks import Cluster, Track
 from shared.geometry import (
     Arena,
     FloatArray,
@@ -72,8 +73,6 @@ class ObstacleLinkConfig:
     track_gate: float = 0.45
     # a track not seen for this long is dropped [s]
     forget_s: float = 1.5
-    # time constant of the tracked velocity's low-pass filter [s]
-    velocity_filter_s: float = 0.4
     # add an approaching obstacle's closing speed to the look-ahead
     use_closing_speed: bool = True
     # bound each swerve by the free room on its side and take the other side when that
@@ -85,19 +84,14 @@ class ObstacleLinkConfig:
     # widest swerve searched [m] and the step of that search [m]
     room_search_m: float = 1.5
     room_step_m: float = 0.05
+    # offsets this close to the best clearance count as equally good [m]
+    room_tie_m: float = 0.05
+    # a link is also released when its obstacle is this far beyond r_imp off the route [m]
+    release_margin_m: float = 0.2
 
     def __post_init__(self) -> None:
         if self.margin < 0 or self.v_nominal <= 0 or self.cluster_gap <= 0:
             raise ValueError("obstacle-link margin, v_nominal and cluster_gap must be positive")
-
-
-@dataclass(frozen=True)
-class Cluster:
-    """One obstacle seen in a scan: centre [m, world] (2,), radius [m], points (N, 2)."""
-
-    center: FloatArray
-    radius: float
-    points: FloatArray
 
 
 def scan_points(
@@ -212,54 +206,6 @@ def is_mapped(cluster: Cluster, tall: list[Obstacle2D], arena: Arena, tolerance:
 
 
 @dataclass
-class Track:
-    """A short obstacle followed across scans."""
-
-    track_id: int
-    center: FloatArray
-    radius: float
-    velocity: FloatArray
-    last_seen: float
-
-
-class ObstacleTracker:
-    """Nearest-neighbour association of clusters to tracks, with a velocity estimate."""
-
-    def __init__(self, cfg: ObstacleLinkConfig) -> None:
-        self.cfg = cfg
-        self.tracks: dict[int, Track] = {}
-        self._next_id = 0
-
-    def update(self, t: float, clusters: list[Cluster]) -> list[Track]:
-        cfg = self.cfg
-        unmatched = dict(self.tracks)
-        for c in clusters:
-            best_id, best_d = -1, cfg.track_gate
-            for tid, tr in unmatched.items():
-                pred = tr.center + tr.velocity * (t - tr.last_seen)
-                dd = norm2(c.center - pred)
-                if dd < best_d:
-                    best_id, best_d = tid, dd
-            if best_id >= 0:
-                tr = unmatched.pop(best_id)
-                dt = max(t - tr.last_seen, 1e-6)
-                raw_v = (c.center - tr.center) / dt
-                alpha = dt / (cfg.velocity_filter_s + dt)
-                tr.velocity = tr.velocity + alpha * (raw_v - tr.velocity)
-                tr.center = c.center
-                tr.radius = max(0.8 * tr.radius + 0.2 * c.radius, c.radius)
-                tr.last_seen = t
-            else:
-                tid = self._next_id
-                self._next_id += 1
-                self.tracks[tid] = Track(tid, c.center.copy(), c.radius, np.zeros(2), t)
-        for tid, tr in list(unmatched.items()):
-            if t - tr.last_seen > cfg.forget_s:
-                del self.tracks[tid]
-        return list(self.tracks.values())
-
-
-@dataclass
 class Link:
     """An active obstacle link; its deflection is frozen at formation."""
 
@@ -292,10 +238,13 @@ class ObstacleLinks:
         self.links: dict[int, Link] = {}
         self._released: dict[int, FloatArray] = {}
         self.formed_count = 0
+        # the summed swerve's lateral offset as the room rule last chose it [m]
+        self._total: float | None = None
 
     def reset(self) -> None:
         self.links.clear()
         self._released.clear()
+        self._total = None
 
     @property
     def delta(self) -> FloatArray:
@@ -339,104 +288,159 @@ class ObstacleLinks:
             if tr is not None:
                 link.center = tr.center.copy()
             along = float(np.dot(link.center - pos, link.travel_dir))
-            if along < -(self.footprint.half_length + link.radius):
+            aside = False
+            if len(path) >= 2:  # it has left the way: off the route beyond its radius
+                _, foot, d_hat = project_on_polyline(link.center, path)
+                lateral = float(
+                    d_hat[0] * (link.center[1] - foot[1]) - d_hat[1] * (link.center[0] - foot[0])
+                )
+                aside = abs(lateral) >= link.r_imp + cfg.release_margin_m
+            if along < -(self.footprint.half_length + link.radius) or aside:
                 del self.links[oid]
                 self._released[oid] = link.center.copy()
         if len(path) < 2:
             return self.delta
-        s_robot: float | None = None  # the robot's place on the route, once a track needs it
-        t_s = params.settling_time_s
+        s_robot = project_on_polyline(pos, path)[0]
         for tr in tracks:
-            if tr.track_id in self.links:
+            held = self.links.get(tr.track_id)
+            if held is not None:
+                if tr.moving:  # re-decided against the new prediction; through the spring
+                    again = self._swerve(
+                        tr, t, pos, speed, path, s_robot, params, room, held, tracks
+                    )
+                    if again is not None:
+                        self.links[tr.track_id] = again
                 continue
             released_at = self._released.get(tr.track_id)
             if released_at is not None and norm2(tr.center - released_at) < 0.5:
                 continue  # passed already; only an obstacle that has moved on links again
-            if s_robot is None:
-                s_robot = project_on_polyline(pos, path)[0]
-            s_obs, foot, d_hat = project_on_polyline(tr.center, path)
+            s_obs, _, d_hat = project_on_polyline(tr.center, path)
             if s_obs <= s_robot or float(np.dot(tr.center - pos, d_hat)) <= 0.0:
                 continue
-            left = np.array([-d_hat[1], d_hat[0]])
             r_imp = influence_radius(tr.radius, self.footprint, cfg.margin)
-            closing = max(0.0, -float(np.dot(tr.velocity, d_hat))) if cfg.use_closing_speed else 0.0
-            lookahead = r_imp + (min(abs(speed), cfg.v_nominal) + closing) * t_s
+            closing = max(0.0, -float(np.dot(tr.motion(), d_hat))) if cfg.use_closing_speed else 0.0
+            lookahead = r_imp + (min(abs(speed), cfg.v_nominal) + closing) * params.settling_time_s
             if self._footprint_distance(pos, yaw, tr.center, tr.radius) > lookahead:
                 continue
-            lateral = float(np.dot(tr.center - foot, left))
-            t_pass = (s_obs - s_robot) / max(abs(speed) + closing, 0.1)
-            lateral_pass = lateral + float(np.dot(tr.velocity, left)) * min(t_pass, t_s)
-            if min(abs(lateral), abs(lateral_pass)) >= r_imp:
-                continue
-            if abs(lateral) > cfg.dead_ahead:
-                side = -1.0 if lateral > 0.0 else 1.0
-            else:
-                side = 1.0
-                if room is not None:
-                    room_left = room(tr.center + left * r_imp)
-                    room_right = room(tr.center - left * r_imp)
-                    if room_right > room_left + 0.01:
-                        side = -1.0
-            k_impf = deflection_gain(params.f_coeff, speed, cfg.v_nominal)
-            magnitude = k_impf * r_imp
-            if cfg.room_aware and room is not None:
-                stretch = route_stretch(path, s_robot, s_obs, self.cfg.room_step_m * 5)
-                side, magnitude = self._roomy_swerve(
-                    room, foot, left, side, magnitude, lateral_pass, tr.radius, stretch
-                )
-            deflection = side * magnitude * left
-            self.links[tr.track_id] = Link(
-                tr.track_id, tr.center.copy(), tr.radius, r_imp, deflection, d_hat.copy(), t, k_impf
-            )
-            self.formed_count += 1
+            link = self._swerve(tr, t, pos, speed, path, s_robot, params, room, None, tracks)
+            if link is not None:
+                self.links[tr.track_id] = link
+                self.formed_count += 1
+        if not self.links:
+            self._total = None
+            return self.delta
+        if cfg.room_aware and room is not None:
+            return self._room_total(pos, path, s_robot, tracks, room)
         return self.delta
 
-
-    def _roomy_swerve(
+    def _swerve(
         self,
-        room: Callable[[FloatArray], float],
-        foot: FloatArray,
-        left: FloatArray,
-        side: float,
-        magnitude: float,
-        lateral_pass: float,
-        r_o: float,
-        stretch: FloatArray,
-    ) -> tuple[float, float]:
-        """(side, magnitude) of the swerve, the paper's unless it leaves too little room.
+        tr: Track,
+        t: float,
+        pos: FloatArray,
+        speed: float,
+        path: FloatArray,
+        s_robot: float,
+        params: ImpedanceParams,
+        room: Callable[[FloatArray], float] | None,
+        held: Link | None,
+        tracks: list[Track],
+    ) -> Link | None:
+        """The link to ``tr`` (None when it stays out of the influence radius); ``held``: the
+        link already formed to it, whose gain and formation time are kept."""
+        cfg = self.cfg
+        s_obs, foot, d_hat = project_on_polyline(tr.center, path)
+        left = np.array([-d_hat[1], d_hat[0]])
+        r_imp = influence_radius(tr.radius, self.footprint, cfg.margin)
+        v_obs = tr.motion()
+        closing = max(0.0, -float(np.dot(v_obs, d_hat))) if cfg.use_closing_speed else 0.0
+        lateral = float(np.dot(tr.center - foot, left))
+        t_pass = max(s_obs - s_robot, 0.0) / max(abs(speed) + closing, 0.1)
+        lateral_pass = lateral + float(np.dot(v_obs, left)) * min(t_pass, params.settling_time_s)
+        if held is None and min(abs(lateral), abs(lateral_pass)) >= r_imp:
+            return None
+        if abs(lateral_pass) > cfg.dead_ahead:
+            side = -1.0 if lateral_pass > 0.0 else 1.0
+        else:
+            side = 1.0
+            if room is not None:
+                room_left = room(tr.center + left * r_imp)
+                room_right = room(tr.center - left * r_imp)
+                if room_right > room_left + 0.01:
+                    side = -1.0
+        if held is not None:
+            k_impf, formed = held.k_impf, held.formed_t
+        else:
+            k_impf, formed = deflection_gain(params.f_coeff, speed, cfg.v_nominal), t
+        magnitude = k_impf * r_imp
+        deflection = side * magnitude * left
+        return Link(
+            tr.track_id,
+            tr.center.copy(),
+            tr.radius,
+            r_imp,
+            deflection,
+            d_hat.copy(),
+            formed,
+            k_impf,
+        )
 
-        For a signed offset ``o`` of the reference from the route (left positive) the robot
-        passes the obstacle's predicted centre with clearance
-        ``c_obs(o) = |o - lateral_pass| - r_o - half_width`` and the nearest wall or tall
-        obstacle with ``c_map(o) = min_q room(q + o left) - half_width`` over the points
-        ``q`` of ``stretch``, the route from the robot to the obstacle (the swerve holds
-        over all of it). The paper's offset
-        ``o* = side k_impF r_imp`` is kept when ``min(c_obs, c_map) >= comfort``; otherwise
-        the offset nearest ``o*`` that reaches ``comfort``; when none does, the one with the
-        largest ``min(c_obs, c_map)``.
+    def _room_total(
+        self,
+        pos: FloatArray,
+        path: FloatArray,
+        s_robot: float,
+        tracks: list[Track],
+        room: Callable[[FloatArray], float],
+    ) -> FloatArray:
+        """The summed swerve, moved where the room allows (docs/DESIGN.md, "Control laws").
+
+        The links' swerves (eq. 3) sum to a lateral offset of the reference from the route,
+        held over the stretch ``q`` of the route from the robot to the farthest linked
+        obstacle. For a constant offset ``o`` (left of the route where it meets the nearest
+        linked obstacle) the clearance is ``c(o) = min_q free(q + o left) - half_width``,
+        ``free`` the distance to the nearest wall, tall obstacle or lidar return of a tracked
+        obstacle. The preferred offset (the one chosen last scan, else the links' sum) is
+        kept when ``c >= room_margin``; otherwise the offset nearest it that reaches
+        ``room_margin``; when none does, the offset nearest it among those within
+        ``room_tie_m`` of the largest ``c``.
         """
         cfg = self.cfg
-        hw = self.footprint.half_width
+        paper = self.delta
+        linked = [lk for lk in self.links.values()]
+        s_far, nearest, near_d = s_robot, None, math.inf
+        for lk in linked:
+            s_obs = project_on_polyline(lk.center, path)[0]
+            s_far = max(s_far, s_obs)
+            if s_obs - s_robot < near_d:
+                nearest, near_d = lk, s_obs - s_robot
+        assert nearest is not None
+        _, _, d_hat = project_on_polyline(nearest.center, path)
+        left = np.array([-d_hat[1], d_hat[0]])
+        preferred = self._total if self._total is not None else float(np.dot(paper, left))
         steps = int(round(cfg.room_search_m / cfg.room_step_m))
-        offsets = np.concatenate(
-            [[side * magnitude], np.arange(-steps, steps + 1) * cfg.room_step_m]
-        )
-        c_obs = np.abs(offsets - lateral_pass) - r_o - hw
-        # every point of the stretch, at every offset: (stretch, offsets, 2)
-        pts = stretch[:, None, :] + offsets[None, :, None] * left[None, None, :]
-        free = _many(room)(pts.reshape(-1, 2)).reshape(len(stretch), len(offsets))
-        c_map = free.min(axis=0) - hw
-        worst = np.minimum(c_obs, c_map)
-        if worst[0] >= cfg.room_margin:
-            return side, magnitude
-        ok = worst >= cfg.room_margin
-        if np.any(ok):
-            far = np.where(ok, np.abs(offsets - offsets[0]), np.inf)
-            pick = int(np.argmin(far))
-        else:
-            pick = int(np.argmax(worst))
-        o = float(offsets[pick])
-        return (1.0 if o >= 0.0 else -1.0), abs(o)
+        offsets = np.concatenate([[preferred], np.arange(-steps, steps + 1) * cfg.room_step_m])
+        stretch = route_stretch(path, s_robot, s_far, cfg.room_step_m * 5)
+        flat = (stretch[:, None, :] + offsets[None, :, None] * left[None, None, :]).reshape(-1, 2)
+        free = _many(room)(flat)
+        seen = [o.points for o in tracks if len(o.points)]
+        if seen:
+            pts = np.vstack(seen)
+            d2 = (
+                np.sum(flat**2, axis=1)[:, None]
+                - 2.0 * flat @ pts.T
+                + np.sum(pts**2, axis=1)[None, :]
+            )
+            free = np.minimum(free, np.sqrt(np.maximum(d2.min(axis=1), 0.0)))
+        c = free.reshape(len(stretch), len(offsets)).min(axis=0) - self.footprint.half_width
+        # the offset nearest the preferred one among those that reach the margin, or else
+        # among those within room_tie_m of the best
+        best = float(c.max())
+        good = c >= (cfg.room_margin if best >= cfg.room_margin else best - cfg.room_tie_m)
+        pick = 0 if good[0] else int(np.argmin(np.where(good, np.abs(offsets - preferred), np.inf)))
+        self._total = float(offsets[pick])
+        out: FloatArray = self._total * left
+        return out
 
 
 def _many(room: Callable[[FloatArray], float]) -> Callable[[FloatArray], FloatArray]:

@@ -101,6 +101,24 @@ def footprint_distances(
     return d
 
 
+def moving_distances(
+    xs: FloatArray, ys: FloatArray, yaws: FloatArray, points: FloatArray, footprint: Footprint
+) -> FloatArray:
+    """Signed distance [m] from moving points to the footprint, time-aligned: poses
+    ``(xs, ys, yaws)`` of shape (C, K) and the points where they will be at each of the K times,
+    (K, M, 2); returns (C, K, M)."""
+    rx = points[None, :, :, 0] - xs[:, :, None]
+    ry = points[None, :, :, 1] - ys[:, :, None]
+    c = np.cos(yaws)[:, :, None]
+    s = np.sin(yaws)[:, :, None]
+    qx = np.abs(rx * c + ry * s) - footprint.half_length
+    qy = np.abs(-rx * s + ry * c) - footprint.half_width
+    d: FloatArray = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(
+        np.maximum(qx, qy), 0.0
+    )
+    return d
+
+
 def footprint_clearance(
     positions: FloatArray, yaws: FloatArray, points_w: FloatArray, footprint: Footprint
 ) -> float:
@@ -129,9 +147,21 @@ class SafetyLayer:
         return footprint_clearance(poses, yaws, points_w, self.footprint)
 
     def filter(
-        self, pos_w: FloatArray, yaw: float, v: float, w: float, points_w: FloatArray
+        self,
+        pos_w: FloatArray,
+        yaw: float,
+        v: float,
+        w: float,
+        points_w: FloatArray,
+        moving: tuple[FloatArray, FloatArray] | None = None,
     ) -> tuple[float, float, bool]:
-        """The command to send: ``(v, omega, intervened)``."""
+        """The command to send: ``(v, omega, intervened)``.
+
+        ``moving``: points of moving obstacles (M, 2) and their velocities (M, 2); each is
+        checked where it will be at each time of the rollout, against the pose of that time
+        (docs/DESIGN.md, "Moving obstacles")."""
+        if moving is not None and len(moving[0]):
+            return self._filter_moving(pos_w, yaw, v, w, points_w, moving)
         cfg = self.cfg
         pts = np.asarray(points_w, dtype=float).reshape(-1, 2)
         half_diagonal = self._half_diagonal
@@ -174,6 +204,74 @@ class SafetyLayer:
         best = candidates[int(ok[0]) if len(ok) else int(np.argmax(clear))]
         self.interventions += 1
         return best[0], best[1], True
+
+    def _filter_moving(
+        self,
+        pos_w: FloatArray,
+        yaw: float,
+        v: float,
+        w: float,
+        points_w: FloatArray,
+        moving: tuple[FloatArray, FloatArray],
+    ) -> tuple[float, float, bool]:
+        """:meth:`filter` with moving points: the same rule, every clearance time-aligned."""
+        cfg = self.cfg
+        pts = np.asarray(points_w, dtype=float).reshape(-1, 2)
+        candidates: list[tuple[float, float]] = [(v, w)]
+        candidates += [(v * s, w) for s in cfg.speed_scales]
+        for s in cfg.speed_scales:
+            candidates += [(v * s, cfg.steer_rate), (v * s, -cfg.steer_rate)]
+        candidates += [(0.0, cfg.steer_rate), (0.0, -cfg.steer_rate), (-0.1, 0.0), (0.0, 0.0)]
+        clear, now = self._clearances_moving(pos_w, yaw, candidates, pts, moving)
+        self.last_clearance = now
+        if clear[0] >= cfg.min_clearance or clear[0] >= now:
+            return v, w, False
+        ok = np.flatnonzero(clear[1:] >= cfg.min_clearance)
+        best = candidates[1 + (int(ok[0]) if len(ok) else int(np.argmax(clear[1:])))]
+        self.interventions += 1
+        return best[0], best[1], True
+
+    def _clearances_moving(
+        self,
+        pos_w: FloatArray,
+        yaw: float,
+        candidates: list[tuple[float, float]],
+        pts: FloatArray,
+        moving: tuple[FloatArray, FloatArray],
+    ) -> tuple[FloatArray, float]:
+        """Each candidate's predicted clearance (C,) over static and moving points, and the
+        clearance now."""
+        t = self._times
+        vw = np.array(candidates, dtype=float)
+        v, w = vw[:, 0:1], vw[:, 1:2]
+        yaws = yaw + w * t[None, :]
+        straight = np.abs(w) < 1e-6
+        r = v / np.where(straight, 1.0, w)
+        xs = np.where(
+            straight,
+            pos_w[0] + v * t[None, :] * math.cos(yaw),
+            pos_w[0] + r * (np.sin(yaws) - math.sin(yaw)),
+        )
+        ys = np.where(
+            straight,
+            pos_w[1] + v * t[None, :] * math.sin(yaw),
+            pos_w[1] - r * (np.cos(yaws) - math.cos(yaw)),
+        )
+        mp = np.asarray(moving[0], dtype=float).reshape(-1, 2)
+        mv = np.asarray(moving[1], dtype=float).reshape(-1, 2)
+        ahead = mp[None, :, :] + t[:, None, None] * mv[None, :, :]
+        clear = moving_distances(xs, ys, yaws, ahead, self.footprint).min(axis=(1, 2))
+        here = np.array([[pos_w[0]]]), np.array([[pos_w[1]]]), np.array([[yaw]])
+        now = float(moving_distances(*here, mp[None, :, :], self.footprint).min())
+        if len(pts):
+            poses = np.column_stack([xs.ravel(), ys.ravel()])
+            d = footprint_distances(poses, yaws.ravel(), pts, self.footprint)
+            clear = np.minimum(clear, d.reshape(len(candidates), -1).min(axis=1))
+            now_static = footprint_distances(
+                np.asarray(pos_w, dtype=float)[None, :2], np.array([yaw]), pts, self.footprint
+            )
+            now = min(now, float(now_static.min()))
+        return clear, now
 
     def _candidate_clearances(
         self, pos_w: FloatArray, yaw: float, candidates: list[tuple[float, float]], pts: FloatArray

@@ -100,6 +100,15 @@ class ReferenceTracker:
         self._v_prev = v
         self._ref_vel = np.zeros(2)
 
+    def limit(self, dt: float, v: float, v_before: float) -> float:
+        """Replace the last command's speed by ``v`` [m/s] (a cap from outside the loop:
+        yielding, escaping), within the acceleration limit from ``v_before``, the speed
+        commanded the period before; returns the speed taken."""
+        dv_max = self.cfg.a_max * dt
+        v = min(max(v, v_before - dv_max), v_before + dv_max)
+        self._v_prev = v
+        return v
+
     def reset(self) -> None:
         self._pid_v.reset()
         self._pid_w.reset()
