@@ -396,9 +396,11 @@ class ObstacleLinks:
         """The summed swerve, moved where the room allows (docs/DESIGN.md, "Control laws").
 
         The links' swerves (eq. 3) sum to a lateral offset of the reference from the route,
-        held over the stretch ``q`` of the route from the robot to the farthest linked
-        obstacle. For a constant offset ``o`` (left of the route where it meets the nearest
-        linked obstacle) the clearance is ``c(o) = min_q free(q + o left) - half_width``,
+        held over the stretch ``q`` of the route from the robot past the nearest linked
+        obstacle (to its far side plus the footprint's half-length; farther ones are decided
+        as the nearer are passed). For a constant offset ``o`` (left of the route where it
+        meets the nearest linked obstacle) the clearance is
+        ``c(o) = min_q free(q + o left) - half_width``,
         ``free`` the distance to the nearest wall, tall obstacle or lidar return of a tracked
         obstacle. The preferred offset (the one chosen last scan, else the links' sum) is
         kept when ``c >= room_margin``; otherwise the offset nearest it that reaches
@@ -407,16 +409,15 @@ class ObstacleLinks:
         """
         cfg = self.cfg
         paper = self.delta
-        linked = [lk for lk in self.links.values()]
-        s_far, nearest, near_d = s_robot, None, math.inf
-        for lk in linked:
+        nearest, near_s = None, math.inf
+        for lk in self.links.values():
             s_obs = project_on_polyline(lk.center, path)[0]
-            s_far = max(s_far, s_obs)
-            if s_obs - s_robot < near_d:
-                nearest, near_d = lk, s_obs - s_robot
+            if s_obs < near_s:
+                nearest, near_s = lk, s_obs
         assert nearest is not None
         _, _, d_hat = project_on_polyline(nearest.center, path)
         left = np.array([-d_hat[1], d_hat[0]])
+        s_far = max(near_s + nearest.radius + self.footprint.half_length, s_robot)
         preferred = self._total if self._total is not None else float(np.dot(paper, left))
         steps = int(round(cfg.room_search_m / cfg.room_step_m))
         offsets = np.concatenate([[preferred], np.arange(-steps, steps + 1) * cfg.room_step_m])
