@@ -77,8 +77,20 @@ def eval_trials(
     workers: WorkersOpt = 1,
     params: Annotated[
         str,
-        typer.Option("--params", help="oracle, perceived or fixed:<case_id> (Table I's row)."),
+        typer.Option(
+            "--params",
+            help="oracle (Table I's row of the family), oracle-experience (the experience "
+            "database queried with the true scene), perceived or fixed:<case_id>.",
+        ),
     ] = "oracle",
+    cases: Annotated[
+        str,
+        typer.Option(
+            "--cases",
+            help="Where perceived answers take their parameters: experience (the shipped "
+            "experience database) or paper (Table I's rows).",
+        ),
+    ] = "experience",
     ablate: Annotated[
         str | None,
         typer.Option(
@@ -112,13 +124,14 @@ def eval_trials(
     if lighting not in ("good", "poor", "mixed"):
         _fail(f"--lighting must be good, poor or mixed, got {lighting!r}")
     try:
-        specs = specs_for(scenario, trials, params, ablate, seed_start, lighting, follower)
+        specs = specs_for(scenario, trials, params, ablate, seed_start, lighting, follower, cases)
         rows = run_trials(specs, workers, executor, address, progress, desc=f"eval {scenario}")
     except (ValueError, RuntimeError) as exc:
         _fail(str(exc))
     summary = {
         "scenario": scenario,
         "params": specs[0].params_mode,
+        "cases": cases,
         "ablate": ablate,
         "follower": follower,
         "seeds": [seed_start, seed_start + trials - 1],

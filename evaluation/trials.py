@@ -9,11 +9,12 @@ seed. Its parameters come from:
 
 - ``oracle``: Table I's row of the trial's own family;
 - ``fixed:<case_id>``: one row of Table I for every trial;
-- ``perceived``: the perception pipeline's answer on that trial's rendered frames (the same
-  ``Perceiver`` code the service runs, in the worker, so no HTTP is involved). The frames are what
-  the bridge sends in ``up``: two requests of two frames 0.5 s apart, at t = 0 and t = 1 s of the
-  trial's own world, both under the trial's lighting; the answer is adopted as the robot agent
-  adopts it (the same confident case twice in a row), else the fallback case III is flown;
+- ``perceived``: the perception pipeline's answer on that trial's rendered frames
+  (``evaluation.perceived``: the same ``Perceiver`` code the service runs, in the worker, so no
+  HTTP is involved), its parameters from the experience database or, with
+  ``params_from="paper"``, Table I's row of the perceived case;
+- ``oracle-experience``: the experience database queried with the layout's true scene
+  (``evaluation.experience_query``), so retrieval's errors and perception's can be told apart;
 - explicit parameters (``TrialSpec.params_set``), which the tuner uses.
 
 The true case of a trial is its layout's ``family`` (for the stress families, the case its
@@ -46,6 +47,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from evaluation.perceived import LIGHTINGS, PARAMS_FROM
 from shared.params import CASE_IDS, TABLE_I, ActiveParams, ImpedanceParams
 from sim.scenarios import FAMILY_OF, SCENARIO_NAMES, STRESS_NAMES
 
@@ -57,13 +59,6 @@ FAMILIES: tuple[str, ...] = SCENARIO_NAMES
 ALL_FAMILIES: tuple[str, ...] = (*SCENARIO_NAMES, *STRESS_NAMES)
 FOLLOWERS: tuple[str, ...] = ("impedance", "dwb")
 ABLATIONS: tuple[str, ...] = ("impedance", "obstacle-links")
-LIGHTINGS: tuple[str, ...] = ("good", "poor")
-# the case flown when perception gives no confident answer twice in a row
-# (docs/DESIGN.md, "Parameters")
-FALLBACK_CASE = "III"
-# the two perception requests of a perceived trial: their start times [s] and frame gap [s]
-PERCEIVE_AT_S: tuple[float, ...] = (0.0, 1.0)
-FRAME_GAP_S = 0.5
 
 # what a trial's row takes from its run's summary (sim.runner.SUMMARY_KEYS)
 SUMMARY_COLUMNS: tuple[str, ...] = (
@@ -127,16 +122,18 @@ def has_oracle(scenario: str) -> bool:
 
 
 def check_params_mode(mode: str) -> str:
-    """``oracle``, ``perceived`` or ``fixed:<case_id>`` (normalised); ValueError otherwise."""
+    """``oracle``, ``oracle-experience``, ``perceived`` or ``fixed:<case_id>`` (normalised);
+    ValueError otherwise."""
     m = mode.strip()
-    if m.lower() in ("oracle", "perceived"):
+    if m.lower() in ("oracle", "oracle-experience", "perceived"):
         return m.lower()
     if m.lower().startswith("fixed:"):
         case_id = m.split(":", 1)[1].strip().upper()
         if case_id in TABLE_I:
             return f"fixed:{case_id}"
     raise ValueError(
-        f"--params must be oracle, perceived or fixed:<case_id> with a case of Table I "
+        f"--params must be oracle, oracle-experience, perceived or fixed:<case_id> with a "
+        f"case of Table I "
         f"({', '.join(CASE_IDS)}), got {mode!r}"
     )
 
@@ -157,6 +154,8 @@ class TrialSpec:
     follower: str = "impedance"
     # cut the layout's time limit to this [s] (smoke runs of a suite); None keeps it
     time_limit_s: float | None = None
+    # where perceived answers take their parameters: "experience" or "paper" (Table I)
+    params_from: str = "experience"
 
     def __post_init__(self) -> None:
         check_family(self.scenario)
@@ -172,63 +171,11 @@ class TrialSpec:
             raise ValueError(f"lighting must be good or poor, got {self.lighting!r}")
         if self.seed < 0:
             raise ValueError(f"seeds are non-negative, got {self.seed}")
+        if self.params_from not in PARAMS_FROM:
+            raise ValueError(f"params_from must be experience or paper, got {self.params_from!r}")
 
 
 # ---------------------------------------------------------------------------- one trial
-
-_PERCEIVER: Any = None
-
-
-def _perceiver() -> Any:
-    """The worker's own perception pipeline (detector backend), loaded on first use."""
-    global _PERCEIVER
-    if _PERCEIVER is None:
-        from services.vlm_rag.pipeline import Perceiver
-
-        _PERCEIVER = Perceiver.create(backend="detector")
-    return _PERCEIVER
-
-
-def perceive_trial(scenario: Any, lighting: str, seed: int) -> dict[str, Any]:
-    """The perceived case of a trial's layout: the answers on its rendered frames, adopted as the
-    robot agent adopts them. Returns ``case_id``, ``params``, ``answers`` and the last answer's
-    ``distance`` and ``confident``."""
-    import numpy as np
-
-    from agents.robot.params_policy import ParamsPolicy
-    from sim.physics.world import World
-    from sim.runner import make_config
-
-    cfg = make_config().world
-    rng = np.random.default_rng([seed, 23, LIGHTINGS.index(lighting)])
-    policy = ParamsPolicy(FALLBACK_CASE)
-    answers: list[str] = []
-    last: Any = None
-    with World(scenario, cfg, noise_seed=seed) as world:
-        world.set_appearance(seed)
-        steps_per_s = world.cfg.control_hz
-        for start in PERCEIVE_AT_S:
-            while world.t < start - 1e-9:
-                world.step_control()
-            first = world.render(lighting, rng)
-            for _ in range(round(FRAME_GAP_S * steps_per_s)):
-                world.step_control()
-            second = world.render(lighting, rng)
-            last = _perceiver().perceive([first, second])
-            answers.append(last.case_id)
-            p = last.params
-            policy.perception(
-                last.case_id, last.confident, ImpedanceParams(p.m, p.k, p.d, p.f_coeff)
-            )
-    active = policy.active
-    return {
-        "case_id": active.case_id,
-        "params": active.params,
-        "answers": answers,
-        "distance": float(last.distance),
-        "confident": bool(last.confident),
-        "perceived": active.source == "perception",
-    }
 
 
 @functools.lru_cache(maxsize=256)
@@ -242,6 +189,8 @@ def _layout(scenario: str, seed: int) -> Any:
 
 def run_trial(spec: TrialSpec) -> dict[str, Any]:
     """Run one trial and return its row (the keys of :data:`COLUMNS`)."""
+    from evaluation.experience_query import oracle_experience
+    from evaluation.perceived import perceive_trial
     from evaluation.scoring import score_answer
     from sim.runner import Runner, make_config
 
@@ -256,8 +205,11 @@ def run_trial(spec: TrialSpec) -> dict[str, Any]:
         case_id, source = true_case, "tuned"
     elif spec.params_mode == "oracle":
         case_id, params, source = true_case, TABLE_I[true_case], "default"
+    elif spec.params_mode == "oracle-experience":
+        case_id, p = oracle_experience(scenario)
+        params, source = ImpedanceParams(p.m, p.k, p.d, p.f_coeff), "default"
     elif spec.params_mode == "perceived":
-        perceived = perceive_trial(scenario, spec.lighting, spec.seed)
+        perceived = perceive_trial(scenario, spec.lighting, spec.seed, spec.params_from)
         case_id, params = perceived["case_id"], perceived["params"]
         source = "perception" if perceived["perceived"] else "default"
     else:
@@ -486,6 +438,7 @@ def specs_for(
     seed_start: int = 0,
     lighting: str = "good",
     follower: str = "impedance",
+    params_from: str = "experience",
 ) -> list[TrialSpec]:
     """``trials`` trials of one family on consecutive seeds from ``seed_start``; lighting
     ``mixed`` alternates good and poor by seed."""
@@ -495,5 +448,9 @@ def specs_for(
     out = []
     for seed in range(seed_start, seed_start + trials):
         light = (LIGHTINGS[seed % 2]) if lighting == "mixed" else lighting
-        out.append(TrialSpec(scenario, seed, mode, ablate, light, follower=follower))
+        out.append(
+            TrialSpec(
+                scenario, seed, mode, ablate, light, follower=follower, params_from=params_from
+            )
+        )
     return out

@@ -4,9 +4,12 @@ The robot agent owns this decision and publishes the result; the drone follows i
 
 * An operator's ``params set X`` (or ``--params X`` on the command line) pins X, source
   ``operator``, until ``params clear``.
-* Otherwise perception's answer is adopted once the same confident case has come twice
-  in a row (source ``perception``); an answer that is not confident never replaces a
-  confident one, and it breaks a run of confident answers.
+* Otherwise perception's answer is adopted once the same confident answer has come twice
+  in a row (source ``perception``): the same case with the same set, or with a set whose
+  every parameter differs by less than :data:`SAME_SET_REL` (5%) from the previous answer's
+  (a blend of experiences moves a little from frame to frame); the set adopted is the latest.
+  An answer within 5% of the set in use changes nothing. An answer that is not confident
+  never replaces a confident one, and it breaks a run of confident answers.
 * Before any of that, the configured fallback case is in use (source ``default``).
 
 Every change bumps the version. Pure Python: the caller passes the answers in.
@@ -20,6 +23,18 @@ from dataclasses import dataclass
 from shared.params import TABLE_I, ActiveParams, ImpedanceParams, resolve_params
 
 logger = logging.getLogger(__name__)
+
+# two sets are "the same answer" when every parameter differs by less than this, relatively
+SAME_SET_REL = 0.05
+
+
+def close_sets(a: ImpedanceParams, b: ImpedanceParams, rel: float = SAME_SET_REL) -> bool:
+    """Whether every parameter of ``b`` is within ``rel`` of ``a``'s (relative to ``a``; an
+    exact zero must stay within ``rel`` in absolute terms)."""
+    for x, y in ((a.m, b.m), (a.k, b.k), (a.d, b.d), (a.f_coeff, b.f_coeff)):
+        if abs(y - x) >= rel * max(abs(x), 1.0 if x == 0 else 0.0):
+            return False
+    return True
 
 
 @dataclass
@@ -67,8 +82,13 @@ class ParamsPolicy:
         if not confident:
             self._candidate = None
             return None
-        if self._candidate is not None and self._candidate.case_id == case_id:
+        if (
+            self._candidate is not None
+            and self._candidate.case_id == case_id
+            and close_sets(self._candidate.params, p)
+        ):
             self._candidate.streak += 1
+            self._candidate.params = p
         else:
             self._candidate = _Candidate(case_id, p, 1)
         if self._candidate.streak < 2:
@@ -76,7 +96,7 @@ class ParamsPolicy:
         same = (
             self._perceived is not None
             and self._perceived.case_id == case_id
-            and self._perceived.params == p
+            and close_sets(self._perceived.params, p)
         )
         if same:
             return None

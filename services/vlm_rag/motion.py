@@ -64,7 +64,8 @@ def mark_motion(
 
     With one frame, ``moving`` is None for all (motion unknown). With several, an obstacle of the
     last frame is moving if its match in the first frame (same kind) lies more than
-    ``min_shift_m`` away, or if it has none.
+    ``min_shift_m`` away, or if it has none; ``shift_m`` is the displacement from its match
+    (None without one).
     """
     if not frames:
         raise ValueError("at least one frame of detections is needed")
@@ -73,6 +74,7 @@ def mark_motion(
         return [o.model_copy(update={"moving": None}) for o in last]
     first = list(frames[0])
     moving = [True] * len(last)
+    shifts: list[tuple[float, float] | None] = [None] * len(last)
     for kind in ("tall", "short"):
         idx_last = [i for i, o in enumerate(last) if o.kind == kind]
         idx_first = [i for i, o in enumerate(first) if o.kind == kind]
@@ -81,6 +83,11 @@ def mark_motion(
             np.array([first[i].floor_m for i in idx_first]),
             max_match_m,
         )
-        for i, _j, d in pairs:
+        for i, j, d in pairs:
             moving[idx_last[i]] = d > min_shift_m
-    return [o.model_copy(update={"moving": m}) for o, m in zip(last, moving, strict=True)]
+            a, b = last[idx_last[i]].floor_m, first[idx_first[j]].floor_m
+            shifts[idx_last[i]] = (round(a[0] - b[0], 3), round(a[1] - b[1], 3))
+    return [
+        o.model_copy(update={"moving": m, "shift_m": sh})
+        for o, m, sh in zip(last, moving, shifts, strict=True)
+    ]

@@ -22,6 +22,14 @@ from services.vlm_rag.backends.base import FrameU8, PerceptionBackend, check_fra
 from services.vlm_rag.backends.registry import make_backend
 from services.vlm_rag.cases import CaseDatabase, Params
 from services.vlm_rag.embedder import Embedder
+from services.vlm_rag.experience import (
+    Answer,
+    ExperienceDatabase,
+    ExperienceIndex,
+    default_experience_path,
+    describe_features,
+    features_of_scene,
+)
 from services.vlm_rag.index import CaseIndex
 from services.vlm_rag.retrieval import Decision, RetrievalRules, decide
 from services.vlm_rag.scene import Scene, describe
@@ -41,6 +49,8 @@ class Perception:
     frames: int
     # per stage [ms]: backend (network model), embed, search
     timings_ms: dict[str, float] = field(default_factory=dict)
+    # the experiences the parameters came from (None: the case database's own row)
+    experience: Answer | None = None
 
     @property
     def confident(self) -> bool:
@@ -59,12 +69,18 @@ class Perceiver:
         db: CaseDatabase,
         rules: RetrievalRules,
         search_k: int = 16,
+        experiences: ExperienceDatabase | None = None,
+        blend: bool = False,
     ) -> None:
         self.backend = backend
         self.embedder = embedder
         self.rules = rules
         self.search_k = search_k
+        self.blend = blend
         self._index = CaseIndex.build(db, embedder)
+        self.experience_index = (
+            None if experiences is None else ExperienceIndex.build(experiences, embedder)
+        )
         self._swap = threading.Lock()
         # one model instance: describe calls run one at a time
         self._model_lock = threading.Lock()
@@ -76,13 +92,22 @@ class Perceiver:
         settings: Settings | None = None,
         db: CaseDatabase | None = None,
         embedder: Embedder | None = None,
+        params_from: str | None = None,
     ) -> Perceiver:
         """A loaded perceiver from ``settings`` (default: the environment's), its backend
-        replaced by ``backend`` if given, its database by ``db`` (default: the shipped one)."""
+        replaced by ``backend`` if given, its database by ``db`` (default: the shipped one);
+        ``params_from`` (default: the settings' ``params_from``) is ``experience`` (the
+        parameters come from the experience database) or ``paper`` (Table I's rows)."""
         from services.vlm_rag.cases import default_cases_path
 
         s = settings or Settings()
         set_torch_threads(s.torch_threads)
+        source = params_from or s.params_from
+        if source not in ("experience", "paper"):
+            raise ValueError(f"params_from must be experience or paper, got {source!r}")
+        experiences = None
+        if source == "experience":
+            experiences = ExperienceDatabase.load(s.experience_path or default_experience_path())
         be = make_backend(backend or s.backend, s.calibration.camera(), s.backend_options)
         be.load()
         return cls(
@@ -91,6 +116,8 @@ class Perceiver:
             db or CaseDatabase.load(default_cases_path()),
             rules_from(s),
             s.search_k,
+            experiences,
+            s.experience_blend,
         )
 
     @property
@@ -111,8 +138,18 @@ class Perceiver:
     def set_rules(self, rules: RetrievalRules) -> None:
         self.rules = rules
 
-    def perceive(self, frames: Sequence[FrameU8]) -> Perception:
-        """The case for ``frames`` (oldest first); ValueError for unusable frames."""
+    def perceive(
+        self,
+        frames: Sequence[FrameU8],
+        route: tuple[Sequence[float], Sequence[float]] | None = None,
+        frame_gap_s: float | None = None,
+    ) -> Perception:
+        """The case for ``frames`` (oldest first); ValueError for unusable frames.
+
+        With an experience database, a confident answer's parameters are retrieved from it by
+        the scene's features (``route``: the team's start and goal [m]; ``frame_gap_s``: the
+        time from the first frame to the last [s], for movers' velocities); a fallback keeps
+        the fallback case's row."""
         check_frames(frames)
         t0 = time.perf_counter()
         with self._model_lock:
@@ -129,6 +166,14 @@ class Perceiver:
             params = index.db.get(case_id).params
         except KeyError:
             raise RuntimeError(f"the fallback case {case_id} is not in the case database") from None
+        experience = None
+        if self.experience_index is not None and decision.confident:
+            features = features_of_scene(scene, route, frame_gap_s)
+            query = self.embedder.encode([describe_features(features)])[0]
+            experience = self.experience_index.retrieve(
+                features, query, "blend" if self.blend else "nearest"
+            )
+            params = experience.params
         t3 = time.perf_counter()
         return Perception(
             case_id=case_id,
@@ -143,6 +188,7 @@ class Perceiver:
                 "embed": (t2 - t1) * 1e3,
                 "search": (t3 - t2) * 1e3,
             },
+            experience=experience,
         )
 
     def close(self) -> None:

@@ -48,6 +48,9 @@ class SceneObstacle(BaseModel):
     px: tuple[float, float]
     # the centre of its footprint on the floor (x, y) [m; world frame]
     floor_m: tuple[float, float]
+    # how far it moved from the first frame to the last (dx, dy) [m]; None when unknown
+    # (one frame, or no match in the first frame)
+    shift_m: tuple[float, float] | None = None
 
 
 class Scene(BaseModel):

@@ -100,6 +100,12 @@ class Settings(BaseSettings):
     max_distance: float = Field(default=0.02, gt=0.0)
     min_margin: float = Field(default=0.01, ge=0.0)
     fallback_case: str = "III"
+    # where a confident answer's parameters come from: "experience" (the experience database,
+    # docs/DESIGN.md "Experiences") or "paper" (the matched case's Table I row)
+    params_from: str = Field(default="experience", pattern="^(experience|paper)$")
+    # the experience database (default: the one shipped) and whether to blend neighbours
+    experience_path: Path | None = None
+    experience_blend: bool = False
     # neighbours fetched from the index per request
     search_k: int = Field(default=16, ge=2, le=1024)
     # descriptions whose embeddings are kept (0: embed every request afresh)

@@ -18,7 +18,7 @@ from typing import Annotated
 
 import typer
 
-from swarmvlm.cli import evaluation, operator, perception, runs, vehicles
+from swarmvlm.cli import evaluation, experience, operator, perception, runs, vehicles
 from swarmvlm.cli.common import set_verbose
 
 app = typer.Typer(
@@ -64,6 +64,7 @@ vehicles.register(app)
 operator.register(app)
 perception.register(app)
 evaluation.register(app)
+app.add_typer(experience.app, name="experience")
 
 
 def main() -> None:
