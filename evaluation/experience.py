@@ -177,13 +177,23 @@ def build(cfg: BuildConfig, progress: bool = False) -> ExperienceDatabase:
         logger.warning("budget: %d trials left to fly, %d allowed; the rest wait", len(todo), room)
         todo = todo[:room]
     if todo:
-        rows = run_trials(
-            [s for _, s in todo], cfg.workers, cfg.executor, cfg.address, progress, "experience"
-        )
         with cfg.journal.open("a") as fh:
-            for (key, _), row in zip(todo, rows, strict=True):
+
+            def keep(i: int, row: dict[str, Any]) -> None:
+                key = todo[i][0]
                 done[key] = row
                 fh.write(json.dumps({"key": key, "row": row}, default=str) + "\n")
+                fh.flush()
+
+            run_trials(
+                [s for _, s in todo],
+                cfg.workers,
+                cfg.executor,
+                cfg.address,
+                progress,
+                "experience",
+                on_row=keep,
+            )
     experiences = []
     for family, kind, seeds, feats in plan:
         scored = []

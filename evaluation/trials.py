@@ -42,7 +42,7 @@ import math
 import multiprocessing as mp
 import os
 import statistics
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -324,8 +324,10 @@ def run_trials(
     address: str | None = None,
     progress: bool = False,
     desc: str = "trials",
+    on_row: Callable[[int, dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every trial and return the rows in the order of ``specs``.
+    """Run every trial and return the rows in the order of ``specs``; ``on_row(i, row)`` is
+    called as each row arrives (a journal keeps them), in that order.
 
     ``executor`` is ``local`` (``workers`` spawned processes; 1 runs in this process) or
     ``ray`` (a Ray cluster at ``address``, or a local Ray instance of ``workers`` CPUs).
@@ -344,6 +346,8 @@ def run_trials(
     rows: list[dict[str, Any]] = []
     with tqdm(total=len(todo), desc=desc, unit="trial", disable=not progress) as bar:
         for row in rows_iter:
+            if on_row is not None:
+                on_row(len(rows), row)
             rows.append(row)
             bar.update(1)
     return rows

@@ -9,10 +9,12 @@ Each track carries a constant-velocity Kalman filter on its cluster centre
 
 A track is *moving* when its speed estimate is confidently non-zero:
 ``|v| >= moving_speed`` and ``|v| >= moving_sigmas * sigma_v`` with
-``sigma_v = sqrt(trace(P_vv) / 2)``, after at least ``min_updates`` measurements. A static
-obstacle's centre jitters as the robot's view of it changes; the test keeps that jitter
-from reading as motion. ``predict(t)`` extrapolates a moving track at constant velocity
-and holds a static one where it is.
+``sigma_v = sqrt(trace(P_vv) / 2)``, after at least ``min_updates`` measurements, with its
+centre at least ``min_travel_m + r_o / 2`` from where it was first seen, the test agreeing
+``persist`` scans in a row (and failing ``persist_still`` in a row to be still again). A
+still obstacle's measured centre wanders as the robot sees other faces of it; the travel
+condition keeps that from reading as motion. ``predict(t)`` extrapolates a moving track at
+constant velocity and holds a static one where it is.
 
 Association is nearest neighbour against each track's predicted centre, inside
 ``track_gate``; a track unseen for ``forget_s`` is dropped.
@@ -50,7 +52,7 @@ class Cluster:
 @dataclass(frozen=True)
 class TrackFilterConfig:
     # white-acceleration density of the motion model [m/s^2]
-    sigma_accel: float = 1.0
+    sigma_accel: float = 0.3
     # standard deviation of a cluster centre's measurement [m]
     sigma_meas: float = 0.05
     # initial velocity standard deviation [m/s]
@@ -61,6 +63,9 @@ class TrackFilterConfig:
     moving_sigmas: float = 3.0
     # ... once it has been measured this many times [-]
     min_updates: int = 3
+    # ... and its centre is this far from where it was first seen, plus half its radius [m]
+    # (a still obstacle's centre wanders as the robot sees other faces of it)
+    min_travel_m: float = 0.25
     # ... and the test has held for this many scans in a row [-]
     persist: int = 2
     # a moving track is still again once the test has failed this many scans in a row [-]
@@ -86,6 +91,8 @@ class Track:
     moving: bool = False
     # consecutive scans the moving test has agreed with its opposite's verdict [-]
     votes: int = 0
+    # where its centre was first seen [m, world] (2,)
+    origin: FloatArray = field(default_factory=lambda: np.zeros(2))
     # the returns of the latest cluster [m, world] (N, 2)
     points: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
 
@@ -129,6 +136,7 @@ def is_moving(tr: Track, cfg: TrackFilterConfig) -> bool:
     speed = norm2(tr.velocity)
     return (
         tr.updates >= cfg.min_updates
+        and norm2(tr.center - tr.origin) >= cfg.min_travel_m + 0.5 * tr.radius
         and speed >= cfg.moving_speed
         and speed >= cfg.moving_sigmas * tr.sigma_v
     )
@@ -180,6 +188,7 @@ class ObstacleTracker:
                     np.zeros(2),
                     t,
                     cov,
+                    origin=center.copy(),
                     points=np.asarray(c.points, dtype=float),
                 )
         for tid, tr in list(unmatched.items()):
