@@ -222,7 +222,9 @@ def report(
         str,
         typer.Option(
             "--suite",
-            help="paper: the paper's evidence; stress: the sensitivity study over every family.",
+            help="paper: the paper's evidence; stress: the sensitivity study over every family; "
+            "method: perceived parameters from experience against Table I, the best fixed row "
+            "and the truth, on held-out seeds.",
         ),
     ] = "paper",
     out: Annotated[Path | None, typer.Option("--out", help="The Markdown report.")] = None,
@@ -250,9 +252,30 @@ def report(
     ] = False,
     executor: ExecutorOpt = "local",
     address: AddressOpt = None,
+    dwb: Annotated[
+        bool, typer.Option("--dwb", help="method: fly the baseline planner on the same seeds too.")
+    ] = False,
     progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
 ) -> None:
     """Reproduce the paper's tables and figures, or run the stress suite, into Markdown."""
+    if suite == "method":
+        import shlex
+        import sys
+
+        from evaluation.method_report import MethodConfig, run_method, write_method
+        from evaluation.trials import ALL_FAMILIES
+
+        fams = tuple(f.strip() for f in families.split(",")) if families else ALL_FAMILIES
+        try:
+            result = run_method(
+                MethodConfig(fams, trials, workers, executor, address, dwb), progress
+            )
+        except (ValueError, RuntimeError) as exc:
+            _fail(str(exc))
+        target = out or Path("docs/METHOD.md")
+        write_method(result, target, "swarmvlm " + shlex.join(sys.argv[1:]))
+        typer.echo(f"wrote {target}")
+        return
     if suite == "stress":
         import shlex
         import sys
@@ -281,7 +304,7 @@ def report(
     from evaluation.report import SuiteConfig, write_report
 
     if suite != "paper":
-        _fail(f"--suite must be paper or stress, got {suite!r}")
+        _fail(f"--suite must be paper, stress or method, got {suite!r}")
     if not 0.0 < scale <= 1.0:
         _fail(f"--scale must lie in (0, 1], got {scale}")
     cfg = SuiteConfig(scale=scale, workers=workers, executor=executor, address=address)
