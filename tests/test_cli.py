@@ -89,6 +89,8 @@ def test_bad_perception_options_are_one_line_errors() -> None:
     assert out.returncode == 2 and "--perception" in out.stderr, out.stderr
     out = _swarmvlm("perception-bridge", "--period-s", "0")
     assert out.returncode == 2 and "--period-s" in out.stderr, out.stderr
+    out = _swarmvlm("perception-bridge", "--route", "1,2,x")
+    assert out.returncode == 2 and "--route" in out.stderr, out.stderr
 
 
 @pytest.mark.sim

@@ -165,3 +165,27 @@ def test_the_safety_layer_checks_a_mover_where_it_will_be() -> None:
     assert safety.filter(pos, 0.0, 0.5, 0.0, none, leaving) == (0.5, 0.0, False)
     # the crosser taken as still stays 1.2 m aside: a still check would let the command pass
     assert safety.filter(pos, 0.0, 0.5, 0.0, crosser[0]) == (0.5, 0.0, False)
+
+
+# --- the whole robot, in the simulator ------------------------------------------------------
+
+
+@pytest.mark.sim
+def test_the_robot_waits_for_a_crossing_cart_and_then_goes_on() -> None:
+    from dataclasses import replace
+
+    from evaluation.trials import _layout
+    from shared.params import TABLE_I, ActiveParams
+    from sim.runner import Runner, make_config
+
+    # cross seed 0: one cart sets off across the route just as the robot gets there
+    scenario = _layout("cross", 0)
+    runner = Runner(
+        scenario,
+        ActiveParams("III", TABLE_I["III"], "default", 1),
+        replace(make_config(), stop_on_collision=True),
+    )
+    robot = runner.robot
+    summary = runner.run()
+    assert summary.success and summary.collisions == 0
+    assert robot.yielder.yield_ticks > 0  # it waited

@@ -33,9 +33,9 @@ from agents.robot.obstacle_links import (
     influence_radius,
     is_mapped,
     project_on_polyline,
-    room_function,
 )
 from agents.robot.obstacle_tracks import Cluster, ObstacleTracker
+from agents.robot.room import room_function
 from shared.geometry import Arena, Footprint, Obstacle2D
 from shared.params import TABLE_I
 from sim.physics.lidar import cast

@@ -18,8 +18,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.robot.obstacle_links import ObstacleLinkConfig, ObstacleLinks, room_function
+from agents.robot.obstacle_links import ObstacleLinkConfig, ObstacleLinks
 from agents.robot.obstacle_tracks import Track
+from agents.robot.room import room_function
 from shared.geometry import Arena, Footprint, Obstacle2D
 from shared.params import TABLE_I
 

@@ -26,10 +26,10 @@ from agents.robot.obstacle_links import (
     cluster_scan,
     mapped_beams,
     project_on_polyline,
-    room_function,
     scan_points,
 )
 from agents.robot.obstacle_tracks import ObstacleTracker, Track
+from agents.robot.room import room_function
 from agents.robot.safety import SafetyConfig, SafetyLayer, StuckDetector
 from agents.robot.tracker import DiffDrive, ReferenceTracker, TrackerConfig
 from agents.robot.yielding import YieldConfig, Yielder

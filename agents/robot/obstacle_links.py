@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.robot.obstacle_tracks import Cluster, Track
+from agents.robot.room import vectorised
 from shared.geometry import (
     Arena,
     FloatArray,
@@ -305,9 +306,7 @@ class ObstacleLinks:
             held = self.links.get(tr.track_id)
             if held is not None:
                 if tr.moving:  # re-decided against the new prediction; through the spring
-                    again = self._swerve(
-                        tr, t, pos, speed, path, s_robot, params, room, held, tracks
-                    )
+                    again = self._swerve(tr, t, pos, speed, path, s_robot, params, room, held)
                     if again is not None:
                         self.links[tr.track_id] = again
                 continue
@@ -322,7 +321,7 @@ class ObstacleLinks:
             lookahead = r_imp + (min(abs(speed), cfg.v_nominal) + closing) * params.settling_time_s
             if self._footprint_distance(pos, yaw, tr.center, tr.radius) > lookahead:
                 continue
-            link = self._swerve(tr, t, pos, speed, path, s_robot, params, room, None, tracks)
+            link = self._swerve(tr, t, pos, speed, path, s_robot, params, room, None)
             if link is not None:
                 self.links[tr.track_id] = link
                 self.formed_count += 1
@@ -344,7 +343,6 @@ class ObstacleLinks:
         params: ImpedanceParams,
         room: Callable[[FloatArray], float] | None,
         held: Link | None,
-        tracks: list[Track],
     ) -> Link | None:
         """The link to ``tr`` (None when it stays out of the influence radius); ``held``: the
         link already formed to it, whose gain and formation time are kept."""
@@ -423,7 +421,7 @@ class ObstacleLinks:
         offsets = np.concatenate([[preferred], np.arange(-steps, steps + 1) * cfg.room_step_m])
         stretch = route_stretch(path, s_robot, s_far, cfg.room_step_m * 5)
         flat = (stretch[:, None, :] + offsets[None, :, None] * left[None, None, :]).reshape(-1, 2)
-        free = _many(room)(flat)
+        free = vectorised(room)(flat)
         seen = [o.points for o in tracks if len(o.points)]
         if seen:
             pts = np.vstack(seen)
@@ -442,14 +440,6 @@ class ObstacleLinks:
         self._total = float(offsets[pick])
         out: FloatArray = self._total * left
         return out
-
-
-def _many(room: Callable[[FloatArray], float]) -> Callable[[FloatArray], FloatArray]:
-    """The vectorised form of a room function (its ``many``), or a loop over points."""
-    many = getattr(room, "many", None)
-    if many is not None:
-        return many  # type: ignore[no-any-return]
-    return lambda pts: np.array([room(p) for p in pts])
 
 
 def route_stretch(path_w: FloatArray, s0: float, s1: float, step: float) -> FloatArray:
@@ -482,27 +472,3 @@ def project_on_polyline(
     tangent: FloatArray = ab[i] / seg_len[i]
     foot: FloatArray = feet[i]
     return s0 + float(t[i] * seg_len[i]), foot, tangent
-
-
-def room_function(tall: list[Obstacle2D], arena: Arena) -> Callable[[FloatArray], float]:
-    """Free distance [m] at a point to the nearest wall or tall obstacle."""
-    many = room_many(tall, arena)
-
-    def room(point: FloatArray) -> float:
-        return float(many(np.asarray(point, dtype=float)[None, :2])[0])
-
-    room.many = many  # type: ignore[attr-defined]
-    return room
-
-
-def room_many(tall: list[Obstacle2D], arena: Arena) -> Callable[[FloatArray], FloatArray]:
-    """Free distances [m] at points (N, 2) to the nearest wall or tall obstacle, (N,)."""
-
-    def many(points: FloatArray) -> FloatArray:
-        p = np.asarray(points, dtype=float).reshape(-1, 2)
-        best: FloatArray = arena.wall_distance(p)
-        for ob in tall:
-            best = np.minimum(best, ob.distance(p))
-        return best
-
-    return many

@@ -53,6 +53,9 @@ class BridgeConfig:
     ready_timeout_s: float = 180.0
     # frames kept [-]
     history: int = 16
+    # the team's start and goal (x0, y0, x1, y1) [m], sent so the scene's features can be
+    # measured against the route; None leaves those features unknown
+    route: tuple[float, float, float, float] | None = None
 
 
 @dataclass
@@ -160,8 +163,14 @@ class PerceptionBridge:
             for f in frames
         ]
         self.stats.requests += 1
+        query: dict[str, str] = {}
+        if self.cfg.route is not None:
+            query["route"] = ",".join(f"{x:.3f}" for x in self.cfg.route)
+        gap = frames[-1].t - frames[0].t
+        if len(frames) > 1 and 0.0 < gap <= 60.0:
+            query["frame_gap_s"] = f"{gap:.4f}"
         try:
-            r = self._client.post("/v1/perceive", files=files)
+            r = self._client.post("/v1/perceive", files=files, params=query)
         except httpx.HTTPError as exc:
             logger.warning("perception request failed (%s: %s); retrying", type(exc).__name__, exc)
             return None

@@ -41,6 +41,11 @@ class PerceiveResponse(BaseModel):
     frames: int
     # per stage [ms]: decode, model, embed, search, total
     timings_ms: dict[str, float]
+    # the experiences the parameters came from, nearest first (None: the case's Table I row)
+    experience: list[str] | None = None
+    # the distance to the nearest experience [scaled units] and whether the set is a blend
+    experience_distance: float | None = None
+    blended: bool = False
 
 
 class CasesResponse(BaseModel):

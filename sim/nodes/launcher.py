@@ -192,8 +192,23 @@ class Stack:
                 str(spec.perception_port),
             )
         if role == "bridge":
-            return self._cmd("perception-bridge", *self._common(), "--url", self.perception_url)
+            args = [*self._common(), "--url", self.perception_url]
+            route = self._route()
+            if route is not None:
+                args += ["--route", route]
+            return self._cmd("perception-bridge", *args)
         raise ValueError(f"unknown role {role!r}")
+
+    def _route(self) -> str | None:
+        """The scenario's start and goal as ``x0,y0,x1,y1``, for the bridge's requests."""
+        from sim.scenarios import load_scenario
+
+        try:
+            sc = load_scenario(self.spec.scenario, self.spec.seed)
+        except (ValueError, OSError) as exc:
+            logger.warning("no route for the bridge: %s", exc)
+            return None
+        return f"{sc.start.x:.3f},{sc.start.y:.3f},{sc.goal.x:.3f},{sc.goal.y:.3f}"
 
     @property
     def perception_url(self) -> str:

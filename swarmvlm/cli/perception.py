@@ -108,17 +108,37 @@ def perception_bridge(
         float, typer.Option("--timeout-s", help="One request may take this long [s].")
     ] = 5.0,
     timing: TimingOpt = "lockstep",
+    route: Annotated[
+        str | None,
+        typer.Option(
+            "--route",
+            help="The team's start and goal x0,y0,x1,y1 [m], sent with each request so the "
+            "scene's features are measured against the route.",
+        ),
+    ] = None,
 ) -> None:
     """Send camera frames from the bus to the perception service; publish its answers."""
     if period_s <= 0 or min_gap_s < 0 or timeout_s <= 0:
         fail("--period-s and --timeout-s must be positive, --min-gap-s not negative")
+    route_xy: tuple[float, float, float, float] | None = None
+    if route is not None:
+        try:
+            x0, y0, x1, y1 = (float(v) for v in route.split(","))
+        except ValueError:
+            fail(f"--route must be four numbers x0,y0,x1,y1, got {route!r}")
+        route_xy = (x0, y0, x1, y1)
     stop = start_process("bridge")
     t = check_timing(timing)
     cfg, keys = bus.open()
     from services.vlm_rag.bridge import BridgeConfig, PerceptionBridge
 
     node_cfg = BridgeConfig(
-        url=url, timing=t, period_s=period_s, min_gap_s=min_gap_s, timeout_s=timeout_s
+        url=url,
+        timing=t,
+        period_s=period_s,
+        min_gap_s=min_gap_s,
+        timeout_s=timeout_s,
+        route=route_xy,
     )
     logger.info("perception bridge: %s", node_cfg)
     serve_node("bridge", cfg, keys, stop, lambda b: PerceptionBridge(b, keys, node_cfg))

@@ -15,6 +15,7 @@ the wait for a slot counts in total only), which the stage histogram also record
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -78,12 +79,42 @@ def answer_of(p: Perception, decode_ms: float, total_ms: float) -> PerceiveRespo
         reason=d.reason,
         backend=p.backend,
         frames=p.frames,
+        experience=None if p.experience is None else list(p.experience.experience_ids),
+        experience_distance=None if p.experience is None else round(p.experience.distance, 4),
+        blended=False if p.experience is None else p.experience.blended,
         timings_ms={
             "decode": round(decode_ms, 3),
             **{k: round(v, 3) for k, v in p.timings_ms.items()},
             "total": round(total_ms, 3),
         },
     )
+
+
+def scene_context(
+    request: Request,
+) -> tuple[tuple[tuple[float, float], tuple[float, float]] | None, float | None]:
+    """The optional query parameters that let the scene's features be measured: ``route``
+    (``x0,y0,x1,y1``, the team's start and goal [m]) and ``frame_gap_s`` (the time from the
+    first frame to the last [s]); ApiError 422 for a malformed one."""
+    q = request.query_params
+    route = None
+    if "route" in q:
+        try:
+            xs = [float(v) for v in q["route"].split(",")]
+        except ValueError:
+            xs = []
+        if len(xs) != 4 or not all(math.isfinite(x) and abs(x) < 1e4 for x in xs):
+            raise ApiError(422, "bad_route", "route must be four finite numbers x0,y0,x1,y1 [m]")
+        route = ((xs[0], xs[1]), (xs[2], xs[3]))
+    gap = None
+    if "frame_gap_s" in q:
+        try:
+            gap = float(q["frame_gap_s"])
+        except ValueError:
+            gap = math.nan
+        if not 0.0 < gap <= 60.0:
+            raise ApiError(422, "bad_frame_gap", "frame_gap_s must be a number in (0, 60] [s]")
+    return route, gap
 
 
 def check_sizes(parts: list[tuple[bytes, str | None]], settings: Settings) -> None:
@@ -111,6 +142,7 @@ async def perceive_route(
     """The case and impedance parameters for one or more top-down frames."""
     t0 = time.perf_counter()
     state.admission.refuse_if_full()
+    route, frame_gap_s = scene_context(request)
     parts = await frames_from_request(request, settings)
     try:
         await run_in_threadpool(check_sizes, parts, settings)
@@ -133,7 +165,7 @@ async def perceive_route(
                 )
             frames.append(frame)
         decode_s = before_wait + time.perf_counter() - t_start
-        result = perceiver.perceive(frames)
+        result = perceiver.perceive(frames, route, frame_gap_s)
         total = (time.perf_counter() - t0) * 1e3
         answer = answer_of(result, decode_s * 1e3, total)
         for stage, ms in answer.timings_ms.items():
