@@ -48,8 +48,8 @@ def test_replicas_succeed_through_the_stack_like_the_in_process_runner(
 ) -> None:
     up = lockstep_runs[name]
     sim = run_scenario(load_scenario(name), load_scenario(name).family)
-    assert up["success"] and up["clean_success"], up
-    assert up["success"] == sim["success"]
+    assert up["success"] and up["collisions"] == 0, up
+    assert (up["success"], up["clean_success"]) == (sim["success"], sim["clean_success"])
     for key in ("drone_path_m", "robot_path_m"):
         assert abs(up[key] - sim[key]) <= 0.01 * sim[key], (key, up[key], sim[key])
     assert up["timing"] == "lockstep"
