@@ -134,6 +134,8 @@ def test_a_confident_answer_carries_the_experience_its_set_came_from(client: Tes
     (eid,) = body["experience"]
     assert body["params"] == shipped[eid].params.model_dump() and not body["blended"]
     assert body["experience_distance"] >= 0.0
+    f = body["features"]
+    assert (f["tall"], f["short"], f["moving"]) == (1, 1, 0) and f["short_offset_m"] is not None
     # without a route the answer still comes from an experience (the offset left out)
     plain = client.post("/v1/perceive", files=files).json()
     assert plain["experience"] is not None and plain["case_id"] == "I"

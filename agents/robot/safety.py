@@ -101,6 +101,29 @@ def footprint_distances(
     return d
 
 
+def candidate_poses(
+    pos_w: FloatArray, yaw: float, candidates: list[tuple[float, float]], t: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The unicycle's poses (x, y, yaw), each (C, K), of every candidate command (v, omega) at
+    every time of ``t``, as :func:`rollout` has them."""
+    vw = np.array(candidates, dtype=float)
+    v, w = vw[:, 0:1], vw[:, 1:2]
+    yaws: FloatArray = yaw + w * t[None, :]
+    straight = np.abs(w) < 1e-6
+    r = v / np.where(straight, 1.0, w)
+    xs: FloatArray = np.where(
+        straight,
+        pos_w[0] + v * t[None, :] * math.cos(yaw),
+        pos_w[0] + r * (np.sin(yaws) - math.sin(yaw)),
+    )
+    ys: FloatArray = np.where(
+        straight,
+        pos_w[1] + v * t[None, :] * math.sin(yaw),
+        pos_w[1] - r * (np.cos(yaws) - math.cos(yaw)),
+    )
+    return xs, ys, yaws
+
+
 def moving_distances(
     xs: FloatArray, ys: FloatArray, yaws: FloatArray, points: FloatArray, footprint: Footprint
 ) -> FloatArray:
@@ -193,10 +216,7 @@ class SafetyLayer:
             return v, w, False
         if predicted >= cfg.min_clearance or predicted >= now:
             return v, w, False
-        candidates: list[tuple[float, float]] = [(v * s, w) for s in cfg.speed_scales]
-        for s in cfg.speed_scales:
-            candidates += [(v * s, cfg.steer_rate), (v * s, -cfg.steer_rate)]
-        candidates += [(0.0, cfg.steer_rate), (0.0, -cfg.steer_rate), (-0.1, 0.0), (0.0, 0.0)]
+        candidates = self._candidates(v, w)
         # every candidate's rollout in one evaluation; the first that keeps the clearance
         # wins, else the first of those that keep the most
         clear = self._candidate_clearances(pos_w, yaw, candidates, pts)
@@ -204,6 +224,15 @@ class SafetyLayer:
         best = candidates[int(ok[0]) if len(ok) else int(np.argmax(clear))]
         self.interventions += 1
         return best[0], best[1], True
+
+    def _candidates(self, v: float, w: float) -> list[tuple[float, float]]:
+        """The replacements tried for an unsafe (v, omega), in order (module docstring)."""
+        cfg = self.cfg
+        out: list[tuple[float, float]] = [(v * s, w) for s in cfg.speed_scales]
+        for s in cfg.speed_scales:
+            out += [(v * s, cfg.steer_rate), (v * s, -cfg.steer_rate)]
+        out += [(0.0, cfg.steer_rate), (0.0, -cfg.steer_rate), (-0.1, 0.0), (0.0, 0.0)]
+        return out
 
     def _filter_moving(
         self,
@@ -217,11 +246,7 @@ class SafetyLayer:
         """:meth:`filter` with moving points: the same rule, every clearance time-aligned."""
         cfg = self.cfg
         pts = np.asarray(points_w, dtype=float).reshape(-1, 2)
-        candidates: list[tuple[float, float]] = [(v, w)]
-        candidates += [(v * s, w) for s in cfg.speed_scales]
-        for s in cfg.speed_scales:
-            candidates += [(v * s, cfg.steer_rate), (v * s, -cfg.steer_rate)]
-        candidates += [(0.0, cfg.steer_rate), (0.0, -cfg.steer_rate), (-0.1, 0.0), (0.0, 0.0)]
+        candidates = [(v, w), *self._candidates(v, w)]
         clear, now = self._clearances_moving(pos_w, yaw, candidates, pts, moving)
         self.last_clearance = now
         if clear[0] >= cfg.min_clearance or clear[0] >= now:
@@ -242,21 +267,7 @@ class SafetyLayer:
         """Each candidate's predicted clearance (C,) over static and moving points, and the
         clearance now."""
         t = self._times
-        vw = np.array(candidates, dtype=float)
-        v, w = vw[:, 0:1], vw[:, 1:2]
-        yaws = yaw + w * t[None, :]
-        straight = np.abs(w) < 1e-6
-        r = v / np.where(straight, 1.0, w)
-        xs = np.where(
-            straight,
-            pos_w[0] + v * t[None, :] * math.cos(yaw),
-            pos_w[0] + r * (np.sin(yaws) - math.sin(yaw)),
-        )
-        ys = np.where(
-            straight,
-            pos_w[1] + v * t[None, :] * math.sin(yaw),
-            pos_w[1] - r * (np.cos(yaws) - math.cos(yaw)),
-        )
+        xs, ys, yaws = candidate_poses(pos_w, yaw, candidates, t)
         mp = np.asarray(moving[0], dtype=float).reshape(-1, 2)
         mv = np.asarray(moving[1], dtype=float).reshape(-1, 2)
         ahead = mp[None, :, :] + t[:, None, None] * mv[None, :, :]
@@ -279,22 +290,7 @@ class SafetyLayer:
         """The predicted clearance [m] of each candidate command (C,) over the horizon."""
         t = self._times
         k = len(t)
-        vw = np.array(candidates, dtype=float)
-        v, w = vw[:, 0:1], vw[:, 1:2]
-        # the unicycle's poses of every candidate at every time (C, K), as rollout() has them
-        yaws = yaw + w * t[None, :]
-        straight = np.abs(w) < 1e-6
-        r = v / np.where(straight, 1.0, w)
-        xs = np.where(
-            straight,
-            pos_w[0] + v * t[None, :] * math.cos(yaw),
-            pos_w[0] + r * (np.sin(yaws) - math.sin(yaw)),
-        )
-        ys = np.where(
-            straight,
-            pos_w[1] + v * t[None, :] * math.sin(yaw),
-            pos_w[1] - r * (np.cos(yaws) - math.cos(yaw)),
-        )
+        xs, ys, yaws = candidate_poses(pos_w, yaw, candidates, t)
         poses = np.column_stack([xs.ravel(), ys.ravel()])
         d = footprint_distances(poses, yaws.ravel(), pts, self.footprint)
         out: FloatArray = d.reshape(len(candidates), k * len(pts)).min(axis=1)

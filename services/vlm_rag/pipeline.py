@@ -26,6 +26,7 @@ from services.vlm_rag.experience import (
     Answer,
     ExperienceDatabase,
     ExperienceIndex,
+    SceneFeatures,
     default_experience_path,
     describe_features,
     features_of_scene,
@@ -49,8 +50,10 @@ class Perception:
     frames: int
     # per stage [ms]: backend (network model), embed, search
     timings_ms: dict[str, float] = field(default_factory=dict)
-    # the experiences the parameters came from (None: the case database's own row)
+    # the experiences the parameters came from (None: the case database's own row), and the
+    # scene's features they were retrieved by
     experience: Answer | None = None
+    features: SceneFeatures | None = None
 
     @property
     def confident(self) -> bool:
@@ -166,7 +169,7 @@ class Perceiver:
             params = index.db.get(case_id).params
         except KeyError:
             raise RuntimeError(f"the fallback case {case_id} is not in the case database") from None
-        experience = None
+        experience = features = None
         if self.experience_index is not None and decision.confident:
             features = features_of_scene(scene, route, frame_gap_s)
             query = self.embedder.encode([describe_features(features)])[0]
@@ -189,6 +192,7 @@ class Perceiver:
                 "search": (t3 - t2) * 1e3,
             },
             experience=experience,
+            features=features,
         )
 
     def close(self) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 from pydantic import BaseModel
 
 from services.vlm_rag.cases import Case, Params
+from services.vlm_rag.experience import SceneFeatures
 from services.vlm_rag.scene import Scene
 
 
@@ -46,6 +47,8 @@ class PerceiveResponse(BaseModel):
     # the distance to the nearest experience [scaled units] and whether the set is a blend
     experience_distance: float | None = None
     blended: bool = False
+    # the scene's features the experience was retrieved by (docs/DESIGN.md, "Experiences")
+    features: SceneFeatures | None = None
 
 
 class CasesResponse(BaseModel):

@@ -82,6 +82,7 @@ def answer_of(p: Perception, decode_ms: float, total_ms: float) -> PerceiveRespo
         experience=None if p.experience is None else list(p.experience.experience_ids),
         experience_distance=None if p.experience is None else round(p.experience.distance, 4),
         blended=False if p.experience is None else p.experience.blended,
+        features=p.features,
         timings_ms={
             "decode": round(decode_ms, 3),
             **{k: round(v, 3) for k, v in p.timings_ms.items()},
