@@ -198,8 +198,9 @@ def build(cfg: BuildConfig, progress: bool = False) -> ExperienceDatabase:
     for family, kind, seeds, feats in plan:
         scored = []
         for name, p in cands:
-            rows = [done.get(_key(family, kind, name, s)) for s in seeds]
-            if any(r is None for r in rows):
+            found = [done.get(_key(family, kind, name, s)) for s in seeds]
+            rows = [r for r in found if r is not None]
+            if len(rows) < len(found):
                 continue
             scored.append((statistics.fmean(trial_score(r) for r in rows), name, p, rows))
         if len(scored) < len(cands):

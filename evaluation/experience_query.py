@@ -33,12 +33,11 @@ def true_features(scenario: Any) -> SceneFeatures:
             d = b - a
             n = float(np.linalg.norm(d))
             velocity = tuple((m.speed * d / n).tolist()) if n > 1e-9 else (0.0, 0.0)
-        kind = "tall" if ob.kind == "tall" else "short"
-        seen.append(
-            SeenObstacle(
-                kind, (float(ob.center_w[0]), float(ob.center_w[1])), m is not None, velocity
-            )
-        )
+        xy = (float(ob.center_w[0]), float(ob.center_w[1]))
+        if ob.kind == "tall":
+            seen.append(SeenObstacle("tall", xy, m is not None, velocity))
+        else:
+            seen.append(SeenObstacle("short", xy, m is not None, velocity))
     start = (scenario.start.x, scenario.start.y)
     goal = (scenario.goal.x, scenario.goal.y)
     return features_of(seen, (start, goal))

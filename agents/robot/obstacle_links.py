@@ -321,9 +321,9 @@ class ObstacleLinks:
             lookahead = r_imp + (min(abs(speed), cfg.v_nominal) + closing) * params.settling_time_s
             if self._footprint_distance(pos, yaw, tr.center, tr.radius) > lookahead:
                 continue
-            link = self._swerve(tr, t, pos, speed, path, s_robot, params, room, None)
-            if link is not None:
-                self.links[tr.track_id] = link
+            formed = self._swerve(tr, t, pos, speed, path, s_robot, params, room, None)
+            if formed is not None:
+                self.links[tr.track_id] = formed
                 self.formed_count += 1
         if not self.links:
             self._total = None

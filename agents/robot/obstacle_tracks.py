@@ -34,10 +34,13 @@ from shared.geometry import FloatArray, norm2
 class TrackingLimits(Protocol):
     """What the tracker needs of the obstacle links' config."""
 
-    # largest centre jump matched to the same track between scans [m]
-    track_gate: float
-    # a track not seen for this long is dropped [s]
-    forget_s: float
+    @property
+    def track_gate(self) -> float:
+        """The largest centre jump matched to the same track between scans [m]."""
+
+    @property
+    def forget_s(self) -> float:
+        """A track not seen for this long is dropped [s]."""
 
 
 @dataclass(frozen=True)

@@ -77,7 +77,6 @@ SCALES: dict[str, float] = {
 }
 # the features FAISS's stage sees (every query has them)
 ALWAYS: tuple[str, ...] = FEATURES[:5]
-EXPERIENCE_SCHEMA = 1
 
 
 class SceneFeatures(BaseModel):
@@ -127,7 +126,8 @@ def _gaps(a: np.ndarray, b: np.ndarray, same: bool) -> np.ndarray:
     d = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
     if same:
         d = d[np.triu_indices(len(a), 1)]
-    return d.ravel()
+    out: np.ndarray = d.ravel()
+    return out
 
 
 def features_of(
@@ -219,7 +219,7 @@ class Experience(BaseModel):
 class ExperienceDatabase(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    schema_version: Literal[1] = EXPERIENCE_SCHEMA
+    schema_version: Literal[1] = 1
     # how it was built: command, date, seeds, trials and minutes
     built: dict[str, Any] = Field(default_factory=dict)
     experiences: list[Experience] = Field(min_length=1)
