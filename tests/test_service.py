@@ -273,7 +273,21 @@ def test_case_changes_need_the_token(client: TestClient) -> None:
     _err(client.delete("/v1/cases/II", headers=bad), 401, "unauthorized")
 
 
-def test_a_case_change_is_validated_kept_written_and_served(client: TestClient) -> None:
+@pytest.fixture(scope="module")
+def paper_client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
+    """A service whose answers carry Table I's rows (``PARAMS_FROM=paper``)."""
+    tmp = tmp_path_factory.mktemp("svc_paper")
+    settings = Settings(
+        cases_path=tmp / "cases.json", admin_token=TOKEN, max_frames=4, params_from="paper"
+    )
+    with TestClient(create_app(settings)) as c:
+        _wait_ready(c.get)
+        c.cases_path = settings.cases_path  # type: ignore[attr-defined]
+        yield c
+
+
+def test_a_case_change_is_validated_kept_written_and_served(paper_client: TestClient) -> None:
+    client = paper_client
     before = client.get("/v1/cases/II").json()
     _err(
         client.put("/v1/cases/II", json={**_update(), "params": {"m": -1}}, headers=AUTH),
@@ -289,7 +303,7 @@ def test_a_case_change_is_validated_kept_written_and_served(client: TestClient) 
     assert '"m": 1.55' in on_disk
     data, kind = _frame("case2_good")
     body = client.post("/v1/perceive", content=data, headers={"Content-Type": kind}).json()
-    assert body["case_id"] == "II" and body["params"]["m"] == 1.55
+    assert body["case_id"] == "II" and body["params"]["m"] == 1.55 and body["experience"] is None
     # a duplicate description is refused, and names both cases
     case_ii = next(c for c in listing["cases"] if c["id"] == "II")
     dup = {**_update(), "descriptions": case_ii["descriptions"][:1]}
