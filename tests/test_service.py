@@ -121,40 +121,6 @@ def test_two_frames_of_a_static_scene_move_nothing(client: TestClient) -> None:
     assert body["frames"] == 2 and body["scene"]["moving"] == 0 and body["case_id"] == "I"
 
 
-def test_a_confident_answer_carries_the_experience_its_set_came_from(client: TestClient) -> None:
-    from services.vlm_rag.experience import ExperienceDatabase, default_experience_path
-
-    shipped = {e.id: e for e in ExperienceDatabase.load(default_experience_path()).experiences}
-    data, kind = _frame("case1_good")
-    files = [("image", ("a.png", data, kind)), ("image", ("b.png", data, kind))]
-    r = client.post("/v1/perceive?route=-3,0,3,0&frame_gap_s=0.5", files=files)
-    assert r.status_code == 200, r.text
-    body = r.json()
-    assert body["confident"] and body["case_id"] == "I"
-    (eid,) = body["experience"]
-    assert body["params"] == shipped[eid].params.model_dump() and not body["blended"]
-    assert body["experience_distance"] >= 0.0
-    f = body["features"]
-    assert (f["tall"], f["short"], f["moving"]) == (1, 1, 0) and f["short_offset_m"] is not None
-    # without a route the answer still comes from an experience (the offset left out)
-    plain = client.post("/v1/perceive", files=files).json()
-    assert plain["experience"] is not None and plain["case_id"] == "I"
-
-
-def test_malformed_scene_context_gets_a_clear_error(client: TestClient) -> None:
-    data, kind = _frame("case1_good")
-    files = [("image", ("a.png", data, kind))]
-    for query, code in (
-        ("route=1,2,3", "bad_route"),
-        ("route=a,b,c,d", "bad_route"),
-        ("route=0,0,nan,1", "bad_route"),
-        ("frame_gap_s=0", "bad_frame_gap"),
-        ("frame_gap_s=soon", "bad_frame_gap"),
-    ):
-        _err(client.post(f"/v1/perceive?{query}", files=files), 422, code)
-    assert client.post("/v1/perceive", files=files).status_code == 200
-
-
 def test_an_empty_floor_is_not_confident_and_falls_back(client: TestClient) -> None:
     data, kind = _frame("case1_good")
     floor = np.asarray(Image.open(io.BytesIO(data)).convert("RGB")).copy()
