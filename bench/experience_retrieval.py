@@ -31,8 +31,6 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 from services.vlm_rag.cases import CaseDatabase, Params, default_cases_path  # noqa: E402
 from services.vlm_rag.embedder import Embedder  # noqa: E402
 from services.vlm_rag.experience import (  # noqa: E402
-    ALWAYS,
-    FEATURES,
     Evidence,
     Experience,
     ExperienceDatabase,
@@ -80,16 +78,9 @@ def synthetic(n: int, rng: np.random.Generator) -> ExperienceDatabase:
 
 
 def index_of(db: ExperienceDatabase, rng: np.random.Generator) -> ExperienceIndex:
-    import faiss
-
     emb = rng.normal(size=(len(db.experiences), 384)).astype(np.float32)
     emb /= np.linalg.norm(emb, axis=1, keepdims=True)
-    feats = np.stack([e.features.vector()[0] for e in db.experiences])
-    always = [FEATURES.index(n) for n in ALWAYS]
-    vectors = np.ascontiguousarray(np.hstack([emb, feats[:, always]]))
-    index = faiss.IndexFlatL2(vectors.shape[1])
-    index.add(vectors)
-    return ExperienceIndex(db, vectors, index, 1.0)
+    return ExperienceIndex.from_embeddings(db, emb)
 
 
 def timed(fn: object, reps: int) -> list[float]:

@@ -47,10 +47,16 @@ class MethodConfig:
     dwb: bool = False
 
 
-def frozen_best() -> dict[str, str]:
+def stress_families() -> dict[str, Any]:
+    """The stress suite's first full run, per family (its best rows and settings)."""
+    families: dict[str, Any] = json.loads(STRESS_JSON.read_text())["families"]
+    return families
+
+
+def frozen_best(stress: dict[str, Any] | None = None) -> dict[str, str]:
     """The frozen list's families and their best fixed row (from the stress suite's run)."""
     matters = json.loads(FROZEN.read_text())["matters"]
-    stress = json.loads(STRESS_JSON.read_text())["families"]
+    stress = stress_families() if stress is None else stress
     return {f: stress[f]["best"] for f in matters}
 
 
@@ -70,8 +76,8 @@ def _spec(family: str, seed: int, setting: str) -> TrialSpec:
 
 
 def run_method(cfg: MethodConfig, progress: bool = False) -> dict[str, Any]:
-    best = frozen_best()
-    stress = json.loads(STRESS_JSON.read_text())["families"]
+    stress = stress_families()
+    best = frozen_best(stress)
     seeds = list(range(HELD_OUT.start, HELD_OUT.start + cfg.trials))
     plan: list[tuple[str, str]] = []
     for family in cfg.families:

@@ -15,8 +15,6 @@ from typing import Any
 from shared.params import ImpedanceParams
 
 LIGHTINGS: tuple[str, ...] = ("good", "poor")
-# where perceived answers take their parameters (services.vlm_rag.settings.params_from)
-PARAMS_FROM: tuple[str, ...] = ("experience", "paper")
 # the case flown when perception gives no confident answer twice in a row
 # (docs/DESIGN.md, "Parameters")
 FALLBACK_CASE = "III"

@@ -47,7 +47,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from evaluation.perceived import LIGHTINGS, PARAMS_FROM
+from evaluation.perceived import LIGHTINGS
+from services.vlm_rag.experience import PARAMS_FROM
 from shared.params import CASE_IDS, TABLE_I, ActiveParams, ImpedanceParams
 from sim.scenarios import FAMILY_OF, SCENARIO_NAMES, STRESS_NAMES
 

@@ -19,7 +19,6 @@ What these tests prove:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -35,7 +34,7 @@ from agents.robot.obstacle_links import (
     project_on_polyline,
 )
 from agents.robot.obstacle_tracks import Cluster, ObstacleTracker
-from agents.robot.room import room_function
+from agents.robot.room import Room, room_function
 from shared.geometry import Arena, Footprint, Obstacle2D
 from shared.params import TABLE_I
 from sim.physics.lidar import cast
@@ -82,7 +81,7 @@ def update(
     pos: tuple[float, float] = (0.0, 0.0),
     speed: float = V_NOM,
     t: float = 0.0,
-    room: Callable[[np.ndarray], float] | None = None,
+    room: Room | None = None,
 ) -> np.ndarray:
     return links.update(t, np.array(pos), 0.0, speed, ROUTE, tracks, PARAMS, room)
 

@@ -161,7 +161,8 @@ class RobotAgent:
         # the speed cap that crossing traffic sets [m/s] and the escape speed, per scan
         self._cap = math.inf
         self._escape: float | None = None
-        self._tracks: list[Track] = []
+        # the moving tracks' returns and velocities of the latest scan, for the safety layer
+        self._moving: tuple[FloatArray, FloatArray] | None = None
 
     def set_map(self, tall: list[Obstacle2D]) -> None:
         self.tall = list(tall)
@@ -206,7 +207,7 @@ class RobotAgent:
             points=(pts, valid),
         )
         tracks = self.obstacles.update(scan.t, clusters)
-        self._tracks = tracks
+        self._moving = self._moving_points(tracks)
         route = np.asarray(route_w, dtype=float).reshape(-1, 2)
         linked = tracks
         self._cap, self._escape = math.inf, None
@@ -253,16 +254,13 @@ class RobotAgent:
         d_goal = math.hypot(self.goal[0] - pos[0], self.goal[1] - pos[1])
         v_before = self.tracker.last_v
         v, w = self.tracker.command(cfg.dt, pos, yaw, x_ref, ref_vel, v_d)
-        self.yielder.yielding = self.yielder.escaping = False
         if self._escape is not None:
             v, w = self.tracker.limit(cfg.dt, self._escape, v_before), 0.0
-            self.yielder.escaping = True
             self.yielder.escape_ticks += 1
         elif v > self._cap:
             v = self.tracker.limit(cfg.dt, self._cap, v_before)
-            self.yielder.yielding = True
             self.yielder.yield_ticks += 1
-        v, w, intervened = self.safety.filter(pos, yaw, v, w, self._points, self._moving_points())
+        v, w, intervened = self.safety.filter(pos, yaw, v, w, self._points, self._moving)
         stuck = self.stuck.update(t, d_goal, done=d_goal <= cfg.goal_tolerance)
         wl, wr = cfg.drive.wheel_speeds(v, w)
         return RobotCommand(
@@ -312,10 +310,11 @@ class RobotAgent:
             self.safety.last_clearance,
         )
 
-    def _moving_points(self) -> tuple[FloatArray, FloatArray] | None:
+    @staticmethod
+    def _moving_points(tracks: list[Track]) -> tuple[FloatArray, FloatArray] | None:
         """The returns of the moving tracks (M, 2) and each one's velocity (M, 2), for the
         safety layer's time-aligned check (docs/DESIGN.md, "Moving obstacles")."""
-        moving = [tr for tr in self._tracks if tr.moving and len(tr.points)]
+        moving = [tr for tr in tracks if tr.moving and len(tr.points)]
         if not moving:
             return None
         pts = np.vstack([tr.points for tr in moving])

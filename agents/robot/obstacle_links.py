@@ -34,14 +34,13 @@ Pure numpy: the scan arrives as arrays.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from agents.robot.obstacle_tracks import Cluster, Track
-from agents.robot.room import vectorised
+from agents.robot.room import Room
 from shared.geometry import (
     Arena,
     FloatArray,
@@ -76,8 +75,8 @@ class ObstacleLinkConfig:
     forget_s: float = 1.5
     # add an approaching obstacle's closing speed to the look-ahead
     use_closing_speed: bool = True
-    # bound each swerve by the free room on its side and take the other side when that
-    # passes clearly wider (False: the paper's k_impF * r_imp, always away)
+    # move the summed swerve where the room along the stretch allows (docs/DESIGN.md, the
+    # room rule; False: the paper's sum of k_impF * r_imp swerves)
     room_aware: bool = True
     # the clearance [m] a swerve must leave, beyond the footprint's half-width, to the
     # obstacle and to every wall and tall obstacle, before the paper's swerve is replaced
@@ -269,7 +268,7 @@ class ObstacleLinks:
         path_w: FloatArray,
         tracks: list[Track],
         params: ImpedanceParams,
-        room: Callable[[FloatArray], float] | None = None,
+        room: Room | None = None,
     ) -> FloatArray:
         """Form and release links for this scan; returns delta (2,) [m, world].
 
@@ -283,7 +282,7 @@ class ObstacleLinks:
         pos = np.asarray(pos_w, dtype=float)
         path = np.asarray(path_w, dtype=float).reshape(-1, 2)
         by_id = {tr.track_id: tr for tr in tracks}
-        # Release links whose obstacle is behind the robot.
+        # Release links whose obstacle is behind the robot or has left the way.
         for oid, link in list(self.links.items()):
             tr = by_id.get(oid)
             if tr is not None:
@@ -341,7 +340,7 @@ class ObstacleLinks:
         path: FloatArray,
         s_robot: float,
         params: ImpedanceParams,
-        room: Callable[[FloatArray], float] | None,
+        room: Room | None,
         held: Link | None,
     ) -> Link | None:
         """The link to ``tr`` (None when it stays out of the influence radius); ``held``: the
@@ -389,7 +388,7 @@ class ObstacleLinks:
         path: FloatArray,
         s_robot: float,
         tracks: list[Track],
-        room: Callable[[FloatArray], float],
+        room: Room,
     ) -> FloatArray:
         """The summed swerve, moved where the room allows (docs/DESIGN.md, "Control laws").
 
@@ -421,7 +420,7 @@ class ObstacleLinks:
         offsets = np.concatenate([[preferred], np.arange(-steps, steps + 1) * cfg.room_step_m])
         stretch = route_stretch(path, s_robot, s_far, cfg.room_step_m * 5)
         flat = (stretch[:, None, :] + offsets[None, :, None] * left[None, None, :]).reshape(-1, 2)
-        free = vectorised(room)(flat)
+        free = room.many(flat)
         seen = [o.points for o in tracks if len(o.points)]
         if seen:
             pts = np.vstack(seen)

@@ -10,40 +10,30 @@ swerve where the room allows (docs/DESIGN.md, "Control laws").
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
 from shared.geometry import Arena, FloatArray, Obstacle2D
 
 
-def room_function(tall: list[Obstacle2D], arena: Arena) -> Callable[[FloatArray], float]:
-    """Free distance [m] at a point to the nearest wall or tall obstacle."""
-    many = room_many(tall, arena)
+class Room:
+    """Free distance [m] to the nearest wall or tall obstacle, at one point or at many."""
 
-    def room(point: FloatArray) -> float:
-        return float(many(np.asarray(point, dtype=float)[None, :2])[0])
+    def __init__(self, tall: list[Obstacle2D], arena: Arena) -> None:
+        self.tall = list(tall)
+        self.arena = arena
 
-    room.many = many  # type: ignore[attr-defined]
-    return room
-
-
-def room_many(tall: list[Obstacle2D], arena: Arena) -> Callable[[FloatArray], FloatArray]:
-    """Free distances [m] at points (N, 2) to the nearest wall or tall obstacle, (N,)."""
-
-    def many(points: FloatArray) -> FloatArray:
+    def many(self, points: FloatArray) -> FloatArray:
+        """Free distances [m] at points (N, 2), (N,)."""
         p = np.asarray(points, dtype=float).reshape(-1, 2)
-        best: FloatArray = arena.wall_distance(p)
-        for ob in tall:
+        best: FloatArray = self.arena.wall_distance(p)
+        for ob in self.tall:
             best = np.minimum(best, ob.distance(p))
         return best
 
-    return many
+    def __call__(self, point: FloatArray) -> float:
+        return float(self.many(np.asarray(point, dtype=float)[None, :2])[0])
 
 
-def vectorised(room: Callable[[FloatArray], float]) -> Callable[[FloatArray], FloatArray]:
-    """The vectorised form of a room function (its ``many``), or a loop over points."""
-    many = getattr(room, "many", None)
-    if many is not None:
-        return many  # type: ignore[no-any-return]
-    return lambda pts: np.array([room(p) for p in pts])
+def room_function(tall: list[Obstacle2D], arena: Arena) -> Room:
+    """The free room of a map: walls and tall obstacles."""
+    return Room(tall, arena)

@@ -91,8 +91,14 @@ def footprint_distances(
     """Signed distance [m] from each point (N,) to the footprint at each pose (K,): (K, N)."""
     rx = points_w[None, :, 0] - positions[:, 0, None]
     ry = points_w[None, :, 1] - positions[:, 1, None]
-    c = np.cos(yaws)[:, None]
-    s = np.sin(yaws)[:, None]
+    return _rect_distance(rx, ry, np.cos(yaws)[:, None], np.sin(yaws)[:, None], footprint)
+
+
+def _rect_distance(
+    rx: FloatArray, ry: FloatArray, c: FloatArray, s: FloatArray, footprint: Footprint
+) -> FloatArray:
+    """Signed distance [m] of offsets (rx, ry) from the footprint's centre to its rectangle,
+    turned by the yaw whose cosine and sine are ``c`` and ``s`` (all broadcast together)."""
     qx = np.abs(rx * c + ry * s) - footprint.half_length
     qy = np.abs(-rx * s + ry * c) - footprint.half_width
     d: FloatArray = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(
@@ -132,14 +138,7 @@ def moving_distances(
     (K, M, 2); returns (C, K, M)."""
     rx = points[None, :, :, 0] - xs[:, :, None]
     ry = points[None, :, :, 1] - ys[:, :, None]
-    c = np.cos(yaws)[:, :, None]
-    s = np.sin(yaws)[:, :, None]
-    qx = np.abs(rx * c + ry * s) - footprint.half_length
-    qy = np.abs(-rx * s + ry * c) - footprint.half_width
-    d: FloatArray = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(
-        np.maximum(qx, qy), 0.0
-    )
-    return d
+    return _rect_distance(rx, ry, np.cos(yaws)[:, :, None], np.sin(yaws)[:, :, None], footprint)
 
 
 def footprint_clearance(

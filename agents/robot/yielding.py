@@ -102,15 +102,19 @@ def _project_many(
     return s, lateral
 
 
+def predicted(tr: Track, t: float, taus: FloatArray) -> FloatArray:
+    """A moving track's centre (K, 2) at the times ``t + taus`` [s], at constant velocity."""
+    ahead = taus + (t - tr.last_seen)
+    out: FloatArray = tr.center[None, :] + ahead[:, None] * tr.velocity[None, :]
+    return out
+
+
 class Yielder:
     """Decides, each control period, the speed cap (or escape) that moving tracks impose."""
 
     def __init__(self, cfg: YieldConfig, footprint: Footprint) -> None:
         self.cfg = cfg
         self.footprint = footprint
-        self.conflicts: list[Conflict] = []
-        self.yielding = False
-        self.escaping = False
         # counts of control periods spent yielding and escaping
         self.yield_ticks = 0
         self.escape_ticks = 0
@@ -129,8 +133,7 @@ class Yielder:
         for tr in tracks:
             if not tr.moving:
                 continue
-            ahead = self._taus + (t - tr.last_seen)
-            pts = tr.center[None, :] + ahead[:, None] * tr.velocity[None, :]
+            pts = predicted(tr, t, self._taus)
             s, lateral = _project_many(pts, path, cum)
             half = tr.radius + fp.half_width + cfg.corridor_margin_m
             occupied = (np.abs(lateral) < half) & (s > s_robot - fp.half_length) & (s < cum[-1])
@@ -179,10 +182,8 @@ class Yielder:
         heading = np.array([math.cos(yaw), math.sin(yaw)])
         movers = []
         for tr in tracks:
-            if not tr.moving:
-                continue
-            ahead = taus + (t - tr.last_seen)
-            movers.append((tr.radius, tr.center[None, :] + ahead[:, None] * tr.velocity[None, :]))
+            if tr.moving:
+                movers.append((tr.radius, predicted(tr, t, taus)))
         if not movers:
             return None
         options = (speed, cfg.fast_speed, 0.0, -cfg.escape_speed)

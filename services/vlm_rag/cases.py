@@ -297,7 +297,7 @@ class CaseDatabase(BaseModel):
             history = [*self.history, old] if old is not None else list(self.history)
             return CaseDatabase(cases=cases, history=trim_history(history, bounds))
         except ValueError as exc:
-            raise CaseError(_first_error(exc)) from None
+            raise CaseError(first_error(exc)) from None
 
     def delete(
         self, case_id: str, protected: frozenset[str] = frozenset(), bounds: Bounds = Bounds()
@@ -324,7 +324,7 @@ class CaseDatabase(BaseModel):
         except FileNotFoundError:
             raise CaseError(f"{p}: no such case database") from None
         except ValueError as exc:
-            raise CaseError(f"{p}: {_first_error(exc)}") from None
+            raise CaseError(f"{p}: {first_error(exc)}") from None
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write atomically: a temporary file beside ``path``, flushed, then renamed over it."""
@@ -347,7 +347,8 @@ def trim_history(history: list[Case], bounds: Bounds) -> list[Case]:
     return kept
 
 
-def _first_error(exc: ValueError) -> str:
+def first_error(exc: ValueError) -> str:
+    """The first of a validation error's messages, with where it is (``loc: msg``)."""
     errors = getattr(exc, "errors", None)
     if callable(errors):
         items = errors()

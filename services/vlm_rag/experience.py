@@ -43,7 +43,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.vlm_rag.cases import CaseError, Params
+from services.vlm_rag.cases import CaseError, Params, first_error
 from services.vlm_rag.scene import describe_counts
 from shared.files import atomic_write
 from shared.params import ENVELOPE
@@ -75,6 +75,8 @@ SCALES: dict[str, float] = {
     "mover_speed_mps": 0.2,
     "mover_crossing": 0.35,
 }
+# where a confident answer's parameters come from (``Settings.params_from``)
+PARAMS_FROM: tuple[str, ...] = ("experience", "paper")
 # the features FAISS's stage sees (every query has them)
 ALWAYS: tuple[str, ...] = FEATURES[:5]
 
@@ -232,7 +234,7 @@ class ExperienceDatabase(BaseModel):
         except FileNotFoundError:
             raise CaseError(f"{p}: no such experience database") from None
         except ValueError as exc:
-            raise CaseError(f"{p}: {str(exc).splitlines()[0]}") from None
+            raise CaseError(f"{p}: {first_error(exc)}") from None
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         text = json.dumps(self.model_dump(mode="json"), indent=1) + "\n"
@@ -299,9 +301,17 @@ class ExperienceIndex:
         cls, db: ExperienceDatabase, embedder: Any, text_weight: float = 1.0
     ) -> ExperienceIndex:
         """``embedder.encode(texts)`` gives unit MiniLM vectors (N, 384)."""
+        emb = embedder.encode([e.description for e in db.experiences])
+        return cls.from_embeddings(db, emb, text_weight)
+
+    @classmethod
+    def from_embeddings(
+        cls, db: ExperienceDatabase, embeddings: np.ndarray, text_weight: float = 1.0
+    ) -> ExperienceIndex:
+        """The index of ``db`` with its descriptions' embeddings (N, 384) given."""
         import faiss
 
-        emb = np.asarray(embedder.encode([e.description for e in db.experiences]), np.float32)
+        emb = np.asarray(embeddings, np.float32)
         feats = np.stack([e.features.vector()[0] for e in db.experiences])
         always = [FEATURES.index(n) for n in ALWAYS]
         vectors = np.ascontiguousarray(np.hstack([text_weight * emb, feats[:, always]]))

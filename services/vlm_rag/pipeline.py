@@ -23,6 +23,7 @@ from services.vlm_rag.backends.registry import make_backend
 from services.vlm_rag.cases import CaseDatabase, Params
 from services.vlm_rag.embedder import Embedder
 from services.vlm_rag.experience import (
+    PARAMS_FROM,
     Answer,
     ExperienceDatabase,
     ExperienceIndex,
@@ -106,7 +107,7 @@ class Perceiver:
         s = settings or Settings()
         set_torch_threads(s.torch_threads)
         source = params_from or s.params_from
-        if source not in ("experience", "paper"):
+        if source not in PARAMS_FROM:
             raise ValueError(f"params_from must be experience or paper, got {source!r}")
         experiences = None
         if source == "experience":
