@@ -307,10 +307,15 @@ def _wait_for_line(path: Path, text: str, timeout: float = 120.0) -> None:
         time.sleep(0.1)
 
 
+# how long the router stays away [s, wall]: long enough for a world that ticked on without
+# its agents to run out the scenario's clock
+PAUSE_S = 8.0
+
+
 def test_losing_the_router_is_said_once_and_so_is_its_return(tmp_path: Path) -> None:
     """Kill the router mid-run: every process says it lost the router (the lockstep world
     that it is paused), once; start the router again on the same endpoint: each says it is
-    back, once, and the run goes on to the goal."""
+    back, once, and the run goes on to the goal: the world waited for them."""
     spec = StackSpec(scenario="case1", params="I", timeout_s=240, log_dir=tmp_path)
     with Stack(spec) as s:
         s.start("router")
@@ -323,6 +328,8 @@ def test_losing_the_router_is_said_once_and_so_is_its_return(tmp_path: Path) -> 
             for role in ("world", "drone", "robot"):
                 _wait_for_line(tmp_path / f"{role}.log", "lost the Zenoh router")
             _wait_for_line(tmp_path / "world.log", "lockstep paused")
+            # paused, not ticking on without its agents: the clock would run out in this time
+            time.sleep(PAUSE_S)
             s.start("router")
             for role in ("world", "drone", "robot"):
                 _wait_for_line(tmp_path / f"{role}.log", "reconnected to the Zenoh router")

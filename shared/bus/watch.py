@@ -50,6 +50,11 @@ class RouterWatch:
         with self._lock:
             self._callbacks.append(callback)
 
+    def has_router(self) -> bool:
+        """Whether the session has a router at this moment (asked now, not at the last
+        period)."""
+        return self._has_router()
+
     def _has_router(self) -> bool:
         try:
             return any(True for _ in self._session.info.routers_zid())

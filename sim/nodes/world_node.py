@@ -97,6 +97,10 @@ def _pose(
     )
 
 
+# how often a paused lockstep world asks whether its router is back [s]
+ROUTER_POLL_S = 0.1
+
+
 class WorldNode:
     def __init__(self, bus: Bus, keys: Keys, scenario: Scenario, cfg: WorldNodeConfig) -> None:
         self.bus, self.keys, self.scenario, self.cfg = bus, keys, scenario, cfg
@@ -127,6 +131,8 @@ class WorldNode:
         self.burst_t0 = 0.0
         # the run's stop event (run() sets it): the barrier gives up on it too
         self._stop = threading.Event()
+        # the agents the run waits for, as liveliness names (run() fills it)
+        self._wanted: set[str] = set()
 
     # ----------------------------------------------------------------- publish
     def _publish_static(self, force: bool = False) -> None:
@@ -351,6 +357,7 @@ class WorldNode:
                 self.keys.camera_frame, CameraFrame, lambda f: live.frame(f.t, f.data, f.encoding)
             )
             rec = Tee(rec, live)
+        self._wanted = wanted
         try:
             summary = self._loop(stop, rec)
             if summary is not None:
@@ -389,6 +396,7 @@ class WorldNode:
             lockstep = cfg.timing == "lockstep"
             self._publish_state(tick if lockstep else None, scan_due, frame_due)
             if lockstep:
+                self._hold_while_router_lost(stop)
                 self._await(tick, frame_due)
                 self._apply(t)
             else:
@@ -427,6 +435,28 @@ class WorldNode:
         summary.dropped_messages = drop_counts()
         summary.perception = self._perception
         return summary
+
+    def _hold_while_router_lost(self, stop: threading.Event) -> None:
+        """In lockstep, a tick whose agents are absent because the router is gone waits for
+        the router and then for the agents, instead of running the clock on without them. An
+        agent absent while the router is there has left (it exited): the run goes on, as the
+        barrier does for it."""
+        router = self.bus.router
+        if router is None or self.alive.wait_for(self._wanted, timeout=0.0):
+            return
+        if router.has_router():
+            return
+        while not stop.is_set() and not router.has_router():
+            stop.wait(ROUTER_POLL_S)
+        deadline = time.monotonic() + self.cfg.wait_timeout_s
+        while not stop.is_set() and not self.alive.wait_for(self._wanted, timeout=0.25):
+            if time.monotonic() > deadline:
+                logger.error(
+                    "agents %s did not come back within %.0f s of the router",
+                    sorted(self._wanted - self.alive.present()),
+                    self.cfg.wait_timeout_s,
+                )
+                return
 
     def _router_changed(self, connected: bool) -> None:
         """Say what a lost router means for the run: in lockstep the world waits for answers
