@@ -52,6 +52,7 @@ from shared.messages import (
 from shared.params import ActiveParams, ImpedanceParams
 from shared.runtime import Timing, is_stale
 from shared.summary import RunSummary
+from sim.nodes.router_pause import hold_while_router_lost
 from sim.physics.world import World
 from sim.runner import RunConfig, RunTrace, make_config, record_tick, scenario_message
 from sim.scenarios.spec import Scenario
@@ -95,10 +96,6 @@ def _pose(
         yaw=float(yaw),
         yaw_rate=float(yaw_rate),
     )
-
-
-# how often a paused lockstep world asks whether its router is back [s]
-ROUTER_POLL_S = 0.1
 
 
 class WorldNode:
@@ -396,7 +393,10 @@ class WorldNode:
             lockstep = cfg.timing == "lockstep"
             self._publish_state(tick if lockstep else None, scan_due, frame_due)
             if lockstep:
-                self._hold_while_router_lost(stop)
+                # no router: the clock holds until it and the agents are back
+                hold_while_router_lost(
+                    self.bus.router, self.alive, self._wanted, stop, cfg.wait_timeout_s
+                )
                 self._await(tick, frame_due)
                 self._apply(t)
             else:
@@ -435,28 +435,6 @@ class WorldNode:
         summary.dropped_messages = drop_counts()
         summary.perception = self._perception
         return summary
-
-    def _hold_while_router_lost(self, stop: threading.Event) -> None:
-        """In lockstep, a tick whose agents are absent because the router is gone waits for
-        the router and then for the agents, instead of running the clock on without them. An
-        agent absent while the router is there has left (it exited): the run goes on, as the
-        barrier does for it."""
-        router = self.bus.router
-        if router is None or self.alive.wait_for(self._wanted, timeout=0.0):
-            return
-        if router.has_router():
-            return
-        while not stop.is_set() and not router.has_router():
-            stop.wait(ROUTER_POLL_S)
-        deadline = time.monotonic() + self.cfg.wait_timeout_s
-        while not stop.is_set() and not self.alive.wait_for(self._wanted, timeout=0.25):
-            if time.monotonic() > deadline:
-                logger.error(
-                    "agents %s did not come back within %.0f s of the router",
-                    sorted(self._wanted - self.alive.present()),
-                    self.cfg.wait_timeout_s,
-                )
-                return
 
     def _router_changed(self, connected: bool) -> None:
         """Say what a lost router means for the run: in lockstep the world waits for answers
