@@ -31,8 +31,9 @@ from agents.robot.obstacle_links import (
 from agents.robot.obstacle_tracks import ObstacleTracker, Track
 from agents.robot.room import room_function
 from agents.robot.safety import SafetyConfig, SafetyLayer, StuckDetector
+from agents.robot.speed_plan import SpeedPlanConfig, SpeedPlanner
 from agents.robot.tracker import DiffDrive, ReferenceTracker, TrackerConfig
-from agents.robot.yielding import YieldConfig, Yielder
+from agents.robot.yielding import YieldConfig, Yielder, predicted
 from shared.geometry import Arena, FloatArray, Footprint, Obstacle2D, row_norms
 from shared.params import ActiveParams
 
@@ -92,6 +93,7 @@ class RobotAgentConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     drive: DiffDrive = field(default_factory=DiffDrive)
     yielding: YieldConfig = field(default_factory=YieldConfig)
+    speed_plan: SpeedPlanConfig = field(default_factory=SpeedPlanConfig)
     # F_ext = -c_link * v_d [N*s/m]
     c_link: float = 1.0
     # control period [s]
@@ -158,6 +160,12 @@ class RobotAgent:
         self._delta = np.zeros(2)
         self.track = GroundTrack()
         self.yielder = Yielder(cfg.yielding, cfg.footprint)
+        self.speed_planner = SpeedPlanner(cfg.speed_plan, cfg.footprint)
+        # the moving tracks of the latest scan, for the space-time speed plan, and the
+        # scan's other returns
+        self._movers: list[Track] = []
+        self._crossing: list[Track] = []
+        self._still = np.zeros((0, 2))
         # the speed cap that crossing traffic sets [m/s] and the escape speed, per scan
         self._cap = math.inf
         self._escape: float | None = None
@@ -207,17 +215,26 @@ class RobotAgent:
             points=(pts, valid),
         )
         tracks = self.obstacles.update(scan.t, clusters)
-        self._moving = self._moving_points(tracks)
+        # only the tracks seen in this scan are taken as moving: a lost track's prediction
+        # runs on from its last sighting, and can run far
+        seen = [tr for tr in tracks if tr.last_seen == scan.t]
+        self._moving = self._moving_points(seen)
+        self._movers = [tr for tr in seen if tr.moving] if self.cfg.yielding.enabled else []
+        self._crossing = []
+        self._still = self._still_points(seen)
         route = np.asarray(route_w, dtype=float).reshape(-1, 2)
         linked = tracks
         self._cap, self._escape = math.inf, None
-        if self.cfg.yielding.enabled and any(tr.moving for tr in tracks) and len(route) >= 2:
-            s_robot = project_on_polyline(pos_w, route)[0]
-            conflicts = self.yielder.conflicts_on(scan.t, route, s_robot, tracks)
-            self._cap = self.yielder.speed_cap(s_robot, conflicts)
-            self._escape = self.yielder.escape(scan.t, pos_w, yaw, speed, tracks)
-            # a mover that crosses the route is let pass, not swerved round
-            linked = [tr for tr in tracks if not crosses(tr, route)]
+        if self._movers and len(route) >= 2:
+            if self.cfg.yielding.planner == "windows":
+                s_robot = project_on_polyline(pos_w, route)[0]
+                conflicts = self.yielder.conflicts_on(scan.t, route, s_robot, tracks)
+                self._cap = self.yielder.speed_cap(s_robot, conflicts)
+                self._escape = self.yielder.escape(scan.t, pos_w, yaw, speed, tracks)
+            # a mover that crosses the route is let pass, not swerved round: the speed plan
+            # times the robot's way past it; one going along the route is swerved round
+            self._crossing = [tr for tr in self._movers if crosses(tr, route)]
+            linked = [tr for tr in tracks if tr not in self._crossing]
         self._delta = self.links.update(
             scan.t, pos_w, yaw, speed, route_w, linked, self.active.params, self._room
         )
@@ -254,13 +271,17 @@ class RobotAgent:
         d_goal = math.hypot(self.goal[0] - pos[0], self.goal[1] - pos[1])
         v_before = self.tracker.last_v
         v, w = self.tracker.command(cfg.dt, pos, yaw, x_ref, ref_vel, v_d)
-        if self._escape is not None:
+        if self._crossing and cfg.yielding.planner == "space-time":
+            v, w = self._plan_speed(t, pos, yaw, speed, v, w, v_before, drone_route_w)
+        elif self._escape is not None:
             v, w = self.tracker.limit(cfg.dt, self._escape, v_before), 0.0
             self.yielder.escape_ticks += 1
         elif v > self._cap:
             v = self.tracker.limit(cfg.dt, self._cap, v_before)
             self.yielder.yield_ticks += 1
-        v, w, intervened = self.safety.filter(pos, yaw, v, w, self._points, self._moving)
+        # the moving tracks' returns are checked where they will be, the rest where they are
+        still = self._points if self._moving is None else self._still
+        v, w, intervened = self.safety.filter(pos, yaw, v, w, still, self._moving)
         stuck = self.stuck.update(t, d_goal, done=d_goal <= cfg.goal_tolerance)
         wl, wr = cfg.drive.wheel_speeds(v, w)
         return RobotCommand(
@@ -309,6 +330,46 @@ class RobotAgent:
             False,
             self.safety.last_clearance,
         )
+
+    def _plan_speed(
+        self,
+        t: float,
+        pos: FloatArray,
+        yaw: float,
+        speed: float,
+        v: float,
+        w: float,
+        v_before: float,
+        drone_route_w: FloatArray | None,
+    ) -> tuple[float, float]:
+        """The tracker's (v, omega), or the space-time plan's speed where the movers' way
+        asks for another (docs/DESIGN.md, "Moving obstacles")."""
+        planner = self.speed_planner
+        movers = [(tr.radius, predicted(tr, t, planner.taus)) for tr in self._crossing]
+        choice = planner.choose(
+            self._route(pos, drone_route_w), pos, speed, v, movers, yaw, self._still
+        )
+        if choice is None:
+            return v, w
+        if choice.kind == "yield":
+            self.yielder.yield_ticks += 1
+        else:
+            self.yielder.escape_ticks += 1
+        v = self.tracker.limit(self.cfg.dt, choice.speed, v_before)
+        return v, (0.0 if v < 0.0 else w)
+
+    def _still_points(self, tracks: list[Track]) -> FloatArray:
+        """The latest scan's returns (N, 2) less those of the moving tracks (within their
+        radius and a 0.1 m band of their centre)."""
+        pts = self._points
+        moving = [tr for tr in tracks if tr.moving]
+        if len(pts) == 0 or not moving:
+            return pts
+        keep = np.ones(len(pts), dtype=bool)
+        for tr in moving:
+            keep &= row_norms(pts - tr.center) > tr.radius + 0.1
+        out: FloatArray = pts[keep]
+        return out
 
     @staticmethod
     def _moving_points(tracks: list[Track]) -> tuple[FloatArray, FloatArray] | None:

@@ -7,8 +7,15 @@ Each track carries a constant-velocity Kalman filter on its cluster centre
     process Q = sigma_a^2 [[dt^4/4 I, dt^3/2 I], [dt^3/2 I, dt^2 I]]   (white acceleration)
     measure z = (x, y) + noise,   R = sigma_z^2 I
 
-A track is *moving* when its speed estimate is confidently non-zero:
-``|v| >= moving_speed`` and ``|v| >= moving_sigmas * sigma_v`` with
+A track is *moving* when its returns have confidently moved: the returns of ``baseline_scans``
+scans ago are registered on the latest (:mod:`agents.robot.scan_registration`), and the
+shift ``s`` over that baseline ``T`` must reach ``min_shift_m``, ``shift_sigmas`` of its own
+standard deviation along itself, and ``moving_speed * T``, ``persist`` scans in a row. The
+shift is also a velocity measurement ``s / T`` (covariance ``cov(s) / T^2`` plus a floor) for
+a moving track's filter, whose velocity covariance is raised to ``sigma_v0^2`` when it starts,
+so a mover's estimate converges within a few scans of its start. The centre's test holds
+too (either suffices; it sees motion along a face, which moves no face, and clusters with too
+few returns to register): ``|v| >= moving_speed`` and ``|v| >= moving_sigmas * sigma_v`` with
 ``sigma_v = sqrt(trace(P_vv) / 2)``, after at least ``min_updates`` measurements, with its
 centre at least ``min_travel_m + r_o / 2`` from where it was first seen, the test agreeing
 ``persist`` scans in a row (and failing ``persist_still`` in a row to be still again). A
@@ -23,11 +30,13 @@ Association is nearest neighbour against each track's predicted centre, inside
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
+from agents.robot.scan_registration import Registration, register
 from shared.geometry import FloatArray, norm2
 
 
@@ -54,8 +63,10 @@ class Cluster:
 
 @dataclass(frozen=True)
 class TrackFilterConfig:
-    # white-acceleration density of the motion model [m/s^2]
+    # white-acceleration density of the motion model [m/s^2], for a still track and for a
+    # moving one (carts start, stop and turn back at once: a mover's velocity must follow)
     sigma_accel: float = 0.3
+    sigma_accel_moving: float = 0.3
     # standard deviation of a cluster centre's measurement [m]
     sigma_meas: float = 0.05
     # initial velocity standard deviation [m/s]
@@ -73,10 +84,31 @@ class TrackFilterConfig:
     persist: int = 2
     # a moving track is still again once the test has failed this many scans in a row [-]
     persist_still: int = 12
+    # the returns' own test: registered over each of these many scans [-] (a short baseline
+    # sees a fast mover soon, a long one a slow mover at all) ...
+    baseline_scans: tuple[int, ...] = (3,)
+    # ... their shift at least this long [m] ...
+    min_shift_m: float = 0.05
+    # ... and this many of its standard deviations [-] ...
+    shift_sigmas: float = 5.0
+    # ... both scans with at least this many returns [-]
+    min_points: int = 4
+    # a registration residual's standard deviation [m] (two scans' range noise)
+    range_sigma_m: float = 0.015
+    # the floor of the shift's velocity measurement's standard deviation [m/s]
+    shift_speed_sigma: float = 0.05
+    # False: the centre's test alone
+    registration: bool = True
 
     def __post_init__(self) -> None:
-        if self.sigma_accel <= 0 or self.sigma_meas <= 0 or self.sigma_v0 <= 0:
+        if min(self.sigma_accel, self.sigma_accel_moving, self.sigma_meas, self.sigma_v0) <= 0:
             raise ValueError("track filter deviations must be positive")
+        bad_baseline = not self.baseline_scans or min(self.baseline_scans) < 1
+        if bad_baseline or self.min_points < 3 or self.range_sigma_m <= 0:
+            raise ValueError(
+                "registration needs a baseline of a scan or more, 3 returns or more and a "
+                "positive residual deviation"
+            )
 
 
 @dataclass
@@ -98,6 +130,8 @@ class Track:
     origin: FloatArray = field(default_factory=lambda: np.zeros(2))
     # the returns of the latest cluster [m, world] (N, 2)
     points: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    # the last scans' (time [s], returns (N, 2)), oldest first, for the registration
+    history: deque[tuple[float, FloatArray]] = field(default_factory=deque)
 
     @property
     def sigma_v(self) -> float:
@@ -122,7 +156,7 @@ def _kf_step(tr: Track, z: FloatArray, dt: float, cfg: TrackFilterConfig) -> Non
     f = np.eye(4)
     f[0, 2] = f[1, 3] = dt
     q1, q2, q3 = dt**4 / 4.0, dt**3 / 2.0, dt**2
-    qa = cfg.sigma_accel**2
+    qa = (cfg.sigma_accel_moving if tr.moving else cfg.sigma_accel) ** 2
     q = qa * np.array([[q1, 0, q2, 0], [0, q1, 0, q2], [q2, 0, q3, 0], [0, q2, 0, q3]], dtype=float)
     s = f @ s
     p = f @ tr.cov @ f.T + q
@@ -132,6 +166,58 @@ def _kf_step(tr: Track, z: FloatArray, dt: float, cfg: TrackFilterConfig) -> Non
     s = s + gain @ (z - s[:2])
     p = p - gain @ p[:2, :]
     tr.center, tr.velocity, tr.cov = s[:2].copy(), s[2:].copy(), 0.5 * (p + p.T)
+
+
+def _velocity_update(tr: Track, v: FloatArray, r: FloatArray) -> None:
+    """Correct the track's filter with a velocity measurement ``v`` (2,) of covariance ``r``
+    (H = [0 I])."""
+    p = tr.cov
+    gain = p[:, 2:] @ np.linalg.inv(p[2:, 2:] + r)
+    s = np.concatenate([tr.center, tr.velocity])
+    s = s + gain @ (v - s[2:])
+    p = p - gain @ p[2:, :]
+    tr.center, tr.velocity, tr.cov = s[:2].copy(), s[2:].copy(), 0.5 * (p + p.T)
+
+
+def shift_test(
+    tr: Track, t: float, points: FloatArray, cfg: TrackFilterConfig
+) -> tuple[bool, tuple[FloatArray, FloatArray] | None]:
+    """Whether the returns have confidently moved over any of the baselines, and the velocity
+    measurement (mean (2,), covariance (2, 2)) of the longest baseline that registers."""
+    if not cfg.registration:
+        return False, None
+    moved = False
+    longest: tuple[Registration, float] | None = None
+    for scans in sorted(cfg.baseline_scans):
+        if len(tr.history) < scans:
+            break
+        t0, old = tr.history[-scans]
+        baseline = t - t0
+        if len(old) < cfg.min_points or len(points) < cfg.min_points or baseline <= 0:
+            continue
+        if baseline > 1.5 * scans * max(t - tr.last_seen, 1e-6):
+            continue  # scans were missed: the baseline is not what the gate was set for
+        reg = register(
+            old,
+            points,
+            0.1 + 0.8 * baseline,
+            cfg.range_sigma_m,
+            min_points=cfg.min_points,
+            guess=tr.motion() * baseline,
+        )
+        if reg is None:
+            continue
+        longest = (reg, baseline)
+        size = norm2(reg.shift)
+        if size >= max(cfg.min_shift_m, cfg.moving_speed * baseline):
+            along = reg.shift / size
+            sd = math.sqrt(max(float(along @ reg.cov @ along), 0.0))
+            moved = moved or size >= cfg.shift_sigmas * sd
+    if longest is None:
+        return moved, None
+    reg, baseline = longest
+    r = reg.cov / baseline**2 + cfg.shift_speed_sigma**2 * np.eye(2)
+    return moved, (reg.shift / baseline, r)
 
 
 def is_moving(tr: Track, cfg: TrackFilterConfig) -> bool:
@@ -171,19 +257,35 @@ class ObstacleTracker:
                 tr = unmatched.pop(best_id)
                 _kf_step(tr, center, max(t - tr.last_seen, 1e-6), fc)
                 tr.updates += 1
-                if is_moving(tr, fc) != tr.moving:
+                points = np.asarray(c.points, dtype=float)
+                # either test: the returns' shift sees motion across a face at once, the
+                # centre's speed sees motion along a face (which moves no face) in time
+                shifted, measured = shift_test(tr, t, points, fc)
+                verdict = shifted or is_moving(tr, fc)
+                tr.history.append((t, points))
+                if len(tr.history) > max(fc.baseline_scans):
+                    tr.history.popleft()
+                if verdict != tr.moving:
                     tr.votes += 1
                     if tr.votes >= (fc.persist_still if tr.moving else fc.persist):
                         tr.moving, tr.votes = not tr.moving, 0
+                        if tr.moving and shifted:
+                            # it starts: what the still filter learnt of its velocity is stale
+                            tr.cov[2:, 2:] = np.maximum(tr.cov[2:, 2:], fc.sigma_v0**2 * np.eye(2))
                 else:
                     tr.votes = 0
+                if tr.moving and measured is not None:
+                    # a mover's velocity follows its returns' shift; a still track's filter
+                    # is left as the centre alone makes it, so its place does not drift
+                    _velocity_update(tr, *measured)
                 tr.radius = max(0.8 * tr.radius + 0.2 * radius, radius)
                 tr.last_seen = t
-                tr.points = np.asarray(c.points, dtype=float)
+                tr.points = points
             else:
                 tid = self._next_id
                 self._next_id += 1
                 cov = np.diag([fc.sigma_meas**2] * 2 + [fc.sigma_v0**2] * 2)
+                points = np.asarray(c.points, dtype=float)
                 self.tracks[tid] = Track(
                     tid,
                     center.copy(),
@@ -192,7 +294,8 @@ class ObstacleTracker:
                     t,
                     cov,
                     origin=center.copy(),
-                    points=np.asarray(c.points, dtype=float),
+                    points=points,
+                    history=deque([(t, points)]),
                 )
         for tid, tr in list(unmatched.items()):
             if t - tr.last_seen > forget:

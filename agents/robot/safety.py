@@ -91,10 +91,10 @@ def footprint_distances(
     """Signed distance [m] from each point (N,) to the footprint at each pose (K,): (K, N)."""
     rx = points_w[None, :, 0] - positions[:, 0, None]
     ry = points_w[None, :, 1] - positions[:, 1, None]
-    return _rect_distance(rx, ry, np.cos(yaws)[:, None], np.sin(yaws)[:, None], footprint)
+    return rect_offset_distance(rx, ry, np.cos(yaws)[:, None], np.sin(yaws)[:, None], footprint)
 
 
-def _rect_distance(
+def rect_offset_distance(
     rx: FloatArray, ry: FloatArray, c: FloatArray, s: FloatArray, footprint: Footprint
 ) -> FloatArray:
     """Signed distance [m] of offsets (rx, ry) from the footprint's centre to its rectangle,
@@ -138,7 +138,9 @@ def moving_distances(
     (K, M, 2); returns (C, K, M)."""
     rx = points[None, :, :, 0] - xs[:, :, None]
     ry = points[None, :, :, 1] - ys[:, :, None]
-    return _rect_distance(rx, ry, np.cos(yaws)[:, :, None], np.sin(yaws)[:, :, None], footprint)
+    return rect_offset_distance(
+        rx, ry, np.cos(yaws)[:, :, None], np.sin(yaws)[:, :, None], footprint
+    )
 
 
 def footprint_clearance(

@@ -44,6 +44,9 @@ from shared.geometry import FloatArray, Footprint, row_norms
 class YieldConfig:
     # yield to crossing movers and escape them (False: only links and the safety layer)
     enabled: bool = True
+    # how: "space-time" (agents.robot.speed_plan, the speed along the route searched against
+    # every mover's prediction) or "windows" (the cap and escape below)
+    planner: str = "space-time"
     # how far ahead a mover is predicted [s] and the step of the prediction [s]
     horizon_s: float = 6.0
     step_s: float = 0.1
@@ -66,6 +69,8 @@ class YieldConfig:
     def __post_init__(self) -> None:
         if self.horizon_s <= 0 or self.step_s <= 0 or self.cruise_speed <= 0 or self.brake <= 0:
             raise ValueError("yield horizon, step, cruise speed and braking must be positive")
+        if self.planner not in ("space-time", "windows"):
+            raise ValueError(f"yield planner must be space-time or windows, got {self.planner!r}")
 
 
 @dataclass(frozen=True)
