@@ -109,7 +109,7 @@ def test_a_box_driven_across_its_face_is_moving_within_baseline_and_persist_scan
         clusters.append(Cluster(c, 0.3, pts))
     cfg = TrackFilterConfig()
     first = _first_moving(cfg, clusters)
-    assert first is not None and first <= max(cfg.baseline_scans) + cfg.persist
+    assert first is not None and first <= cfg.baseline_scans + cfg.persist
     centre_only = _first_moving(TrackFilterConfig(registration=False), clusters)
     assert centre_only is None or centre_only >= 2 * first
     tracker = ObstacleTracker(ObstacleLinkConfig(), cfg)

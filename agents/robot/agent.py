@@ -198,7 +198,7 @@ class RobotAgent:
         self, scan: Scan, speed: float, route_w: FloatArray, pos_w: FloatArray, yaw: float
     ) -> None:
         pts, valid = scan_points(scan.origin_w, scan.yaw, scan.angles, scan.ranges, scan.max_range)
-        self._points = pts[valid]
+        self._points = self._still = pts[valid]
         if not self.cfg.obstacle_links:
             return
         # walls and mapped tall obstacles form no links: their beams are marked once,
@@ -280,8 +280,7 @@ class RobotAgent:
             v = self.tracker.limit(cfg.dt, self._cap, v_before)
             self.yielder.yield_ticks += 1
         # the moving tracks' returns are checked where they will be, the rest where they are
-        still = self._points if self._moving is None else self._still
-        v, w, intervened = self.safety.filter(pos, yaw, v, w, still, self._moving)
+        v, w, intervened = self.safety.filter(pos, yaw, v, w, self._still, self._moving)
         stuck = self.stuck.update(t, d_goal, done=d_goal <= cfg.goal_tolerance)
         wl, wr = cfg.drive.wheel_speeds(v, w)
         return RobotCommand(

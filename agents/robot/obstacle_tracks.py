@@ -36,7 +36,7 @@ from typing import Protocol
 
 import numpy as np
 
-from agents.robot.scan_registration import Registration, register
+from agents.robot.scan_registration import register
 from shared.geometry import FloatArray, norm2
 
 
@@ -63,10 +63,8 @@ class Cluster:
 
 @dataclass(frozen=True)
 class TrackFilterConfig:
-    # white-acceleration density of the motion model [m/s^2], for a still track and for a
-    # moving one (carts start, stop and turn back at once: a mover's velocity must follow)
+    # white-acceleration density of the motion model [m/s^2]
     sigma_accel: float = 0.3
-    sigma_accel_moving: float = 0.3
     # standard deviation of a cluster centre's measurement [m]
     sigma_meas: float = 0.05
     # initial velocity standard deviation [m/s]
@@ -84,9 +82,8 @@ class TrackFilterConfig:
     persist: int = 2
     # a moving track is still again once the test has failed this many scans in a row [-]
     persist_still: int = 12
-    # the returns' own test: registered over each of these many scans [-] (a short baseline
-    # sees a fast mover soon, a long one a slow mover at all) ...
-    baseline_scans: tuple[int, ...] = (3,)
+    # the returns' own test: registered on those of this many scans before [-] ...
+    baseline_scans: int = 3
     # ... their shift at least this long [m] ...
     min_shift_m: float = 0.05
     # ... and this many of its standard deviations [-] ...
@@ -101,10 +98,9 @@ class TrackFilterConfig:
     registration: bool = True
 
     def __post_init__(self) -> None:
-        if min(self.sigma_accel, self.sigma_accel_moving, self.sigma_meas, self.sigma_v0) <= 0:
+        if self.sigma_accel <= 0 or self.sigma_meas <= 0 or self.sigma_v0 <= 0:
             raise ValueError("track filter deviations must be positive")
-        bad_baseline = not self.baseline_scans or min(self.baseline_scans) < 1
-        if bad_baseline or self.min_points < 3 or self.range_sigma_m <= 0:
+        if self.baseline_scans < 1 or self.min_points < 3 or self.range_sigma_m <= 0:
             raise ValueError(
                 "registration needs a baseline of a scan or more, 3 returns or more and a "
                 "positive residual deviation"
@@ -156,7 +152,7 @@ def _kf_step(tr: Track, z: FloatArray, dt: float, cfg: TrackFilterConfig) -> Non
     f = np.eye(4)
     f[0, 2] = f[1, 3] = dt
     q1, q2, q3 = dt**4 / 4.0, dt**3 / 2.0, dt**2
-    qa = (cfg.sigma_accel_moving if tr.moving else cfg.sigma_accel) ** 2
+    qa = cfg.sigma_accel**2
     q = qa * np.array([[q1, 0, q2, 0], [0, q1, 0, q2], [q2, 0, q3, 0], [0, q2, 0, q3]], dtype=float)
     s = f @ s
     p = f @ tr.cov @ f.T + q
@@ -182,42 +178,34 @@ def _velocity_update(tr: Track, v: FloatArray, r: FloatArray) -> None:
 def shift_test(
     tr: Track, t: float, points: FloatArray, cfg: TrackFilterConfig
 ) -> tuple[bool, tuple[FloatArray, FloatArray] | None]:
-    """Whether the returns have confidently moved over any of the baselines, and the velocity
-    measurement (mean (2,), covariance (2, 2)) of the longest baseline that registers."""
-    if not cfg.registration:
+    """Whether the returns have confidently moved over the baseline, and the shift's velocity
+    measurement (mean (2,), covariance (2, 2)); None when it cannot tell (too few returns, a
+    gap in the scans, nothing to register on)."""
+    if not cfg.registration or len(tr.history) < cfg.baseline_scans:
         return False, None
-    moved = False
-    longest: tuple[Registration, float] | None = None
-    for scans in sorted(cfg.baseline_scans):
-        if len(tr.history) < scans:
-            break
-        t0, old = tr.history[-scans]
-        baseline = t - t0
-        if len(old) < cfg.min_points or len(points) < cfg.min_points or baseline <= 0:
-            continue
-        if baseline > 1.5 * scans * max(t - tr.last_seen, 1e-6):
-            continue  # scans were missed: the baseline is not what the gate was set for
-        reg = register(
-            old,
-            points,
-            0.1 + 0.8 * baseline,
-            cfg.range_sigma_m,
-            min_points=cfg.min_points,
-            guess=tr.motion() * baseline,
-        )
-        if reg is None:
-            continue
-        longest = (reg, baseline)
-        size = norm2(reg.shift)
-        if size >= max(cfg.min_shift_m, cfg.moving_speed * baseline):
-            along = reg.shift / size
-            sd = math.sqrt(max(float(along @ reg.cov @ along), 0.0))
-            moved = moved or size >= cfg.shift_sigmas * sd
-    if longest is None:
-        return moved, None
-    reg, baseline = longest
-    r = reg.cov / baseline**2 + cfg.shift_speed_sigma**2 * np.eye(2)
-    return moved, (reg.shift / baseline, r)
+    t0, old = tr.history[-cfg.baseline_scans]
+    baseline = t - t0
+    if len(old) < cfg.min_points or len(points) < cfg.min_points or baseline <= 0:
+        return False, None
+    if baseline > 1.5 * cfg.baseline_scans * max(t - tr.last_seen, 1e-6):
+        return False, None  # scans were missed: the baseline is not what the gate was set for
+    reg = register(
+        old,
+        points,
+        0.1 + 0.8 * baseline,
+        cfg.range_sigma_m,
+        min_points=cfg.min_points,
+        guess=tr.motion() * baseline,
+    )
+    if reg is None:
+        return False, None
+    measured = (reg.shift / baseline, reg.cov / baseline**2 + cfg.shift_speed_sigma**2 * np.eye(2))
+    size = norm2(reg.shift)
+    if size < max(cfg.min_shift_m, cfg.moving_speed * baseline):
+        return False, measured
+    along = reg.shift / size
+    sd = math.sqrt(max(float(along @ reg.cov @ along), 0.0))
+    return size >= cfg.shift_sigmas * sd, measured
 
 
 def is_moving(tr: Track, cfg: TrackFilterConfig) -> bool:
@@ -263,7 +251,7 @@ class ObstacleTracker:
                 shifted, measured = shift_test(tr, t, points, fc)
                 verdict = shifted or is_moving(tr, fc)
                 tr.history.append((t, points))
-                if len(tr.history) > max(fc.baseline_scans):
+                if len(tr.history) > fc.baseline_scans:
                     tr.history.popleft()
                 if verdict != tr.moving:
                     tr.votes += 1

@@ -2,7 +2,7 @@
 (docs/DESIGN.md, "Moving obstacles").
 
 Crossing traffic is a question of *when*: the robot keeps to its route and chooses how fast
-to go along it. Each control period with a moving track in view, a few speed profiles are
+to go along it. Each control period with a crossing mover in view, a few speed profiles are
 rolled along the route over ``horizon_s``: the speed the tracker asks for (``v_nom``) and
 each of ``speeds``, each reached from the present speed ``v_0`` at ``accel``::
 

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.robot.obstacle_tracks import Track
+from agents.robot.speed_plan import travel
 from shared.geometry import FloatArray, Footprint, row_norms
 
 
@@ -193,13 +194,8 @@ class Yielder:
             return None
         options = (speed, cfg.fast_speed, 0.0, -cfg.escape_speed)
         gaps = []
-        for target in options:
-            dv = target - speed
-            t_acc = abs(dv) / cfg.brake
-            a = math.copysign(cfg.brake, dv) if dv else 0.0
-            tt = np.minimum(taus, t_acc)
-            travel = speed * taus + 0.5 * a * tt**2 + a * tt * (taus - tt)
-            robot = pos_w[None, :] + travel[:, None] * heading[None, :]
+        for covered in travel(speed, np.array(options), taus, cfg.brake):
+            robot = pos_w[None, :] + covered[:, None] * heading[None, :]
             # distance to the footprint, a capsule along the heading
             gap = math.inf
             for radius, mover in movers:

@@ -39,7 +39,7 @@ class RouterWatch:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.connected = False
-        self.connected = self._has_router()
+        self.connected = self.has_router()
         self.losses = 0
         self._thread = threading.Thread(target=self._run, name=f"{name}-router-watch", daemon=True)
         self._thread.start()
@@ -53,9 +53,6 @@ class RouterWatch:
     def has_router(self) -> bool:
         """Whether the session has a router at this moment (asked now, not at the last
         period)."""
-        return self._has_router()
-
-    def _has_router(self) -> bool:
         try:
             return any(True for _ in self._session.info.routers_zid())
         except Exception:  # a closing session: say nothing, the owner is stopping
@@ -63,7 +60,7 @@ class RouterWatch:
 
     def _run(self) -> None:
         while not self._stop.wait(self._period_s):
-            now = self._has_router()
+            now = self.has_router()
             if now == self.connected or self._stop.is_set():
                 continue
             self.connected = now
